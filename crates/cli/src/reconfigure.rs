@@ -72,6 +72,11 @@ pub(crate) struct ReconfigureArgs {
     /// sequenced datum: its robots boot without one).
     #[arg(long)]
     pub(crate) datum: bool,
+    /// Count the blind move's planning and upload in the reconfiguration's time instead of
+    /// preloading them while the previous field is observed (the default, as the paper's
+    /// on-board storage of pre-computed trajectories allows).
+    #[arg(long)]
+    pub(crate) no_preload: bool,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -158,6 +163,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         fvc_time_s: a.fvc_time_s,
         exposures: a.exposures,
         correct_above_um: a.correct_above_um,
+        preload_blind: !a.no_preload,
         estimator: EstimatorConfig {
             turbulence_fit: !a.no_turbulence_fit,
             shape: if a.turbulence_independent {

@@ -8,11 +8,30 @@ use tessera_planner::WireGrid;
 use tessera_protocol::{NodeId, Request};
 
 use super::{Failure, LoopProgress, ReconfigConfig, correct};
+use crate::BusTime;
 use crate::engine::{EventKind, RobotRef};
 use crate::fleet::FocalPlane;
 
 pub(super) fn moves(t: &tessera_planner::RobotTrajectory) -> bool {
     !t.alpha.waypoints.is_empty() || !t.beta.waypoints.is_empty()
+}
+
+/// Bus time of one executed plan, s (longest segment).
+pub(super) struct Motion {
+    /// From the synchronised start to the last robot idle.
+    pub(super) motion_s: f64,
+    /// Reading back every robot's position afterwards.
+    pub(super) readback_s: f64,
+}
+
+/// Trajectories stored on the robots, ready to start.
+pub(super) struct Uploaded {
+    /// Robots whose upload succeeded.
+    pub(super) robots: Vec<usize>,
+    /// The trajectory slot they are in.
+    pub(super) slot: u8,
+    /// Upload bus time, s (longest segment).
+    pub(super) upload_s: f64,
 }
 
 pub(super) struct Loop<'a> {
@@ -40,14 +59,29 @@ impl Loop<'_> {
             .collect()
     }
 
-    /// Uploads, starts and waits for `plan`'s moving robots; returns (upload s, motion s).
+    /// Uploads, starts and waits for `plan`'s moving robots; returns the upload time, s, and
+    /// the motion.
     pub(super) fn execute(
         &mut self,
         plan: &tessera_planner::Plan,
         slot: u8,
         progress: &mut dyn LoopProgress,
         it: usize,
-    ) -> (f64, f64) {
+    ) -> (f64, Motion) {
+        let up = self.upload(plan, slot, progress, it);
+        let m = self.run(plan, &up, progress, it);
+        (up.upload_s, m)
+    }
+
+    /// Stores `plan`'s moving robots' trajectories in trajectory `slot` of each robot. Nothing
+    /// moves until [`Self::run`], so this can happen long before (a preload).
+    pub(super) fn upload(
+        &mut self,
+        plan: &tessera_planner::Plan,
+        slot: u8,
+        progress: &mut dyn LoopProgress,
+        it: usize,
+    ) -> Uploaded {
         let grid = WireGrid::default();
         let mut ups = Vec::new();
         for t in &plan.trajectories {
@@ -69,6 +103,25 @@ impl Loop<'_> {
                 Err(e) => self.fail(r, "upload", e.to_string()),
             }
         }
+        Uploaded {
+            robots: ok,
+            slot,
+            upload_s,
+        }
+    }
+
+    /// Arms and starts the robots of `up` on their boards' sync lines, watches the motion and
+    /// reads back where every robot ended. Returns the motion time (from the start to the last
+    /// robot idle) and the read-back time, s (bus clock, longest segment): the robots are
+    /// still by then, so the read-back overlaps the FVC exposure that follows.
+    pub(super) fn run(
+        &mut self,
+        plan: &tessera_planner::Plan,
+        up: &Uploaded,
+        progress: &mut dyn LoopProgress,
+        it: usize,
+    ) -> Motion {
+        let (ok, slot) = (up.robots.clone(), up.slot);
         progress.phase(it, "move");
         let t0: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
         for (r, res) in self.fp.arm_and_start(&ok, slot) {
@@ -86,18 +139,21 @@ impl Loop<'_> {
                 self.fail(r, "move", e.to_string());
             }
         }
-        let motion_s = self
-            .fp
-            .fleet
-            .segments
-            .iter()
-            .zip(&t0)
-            .map(|(e, t)| e.now().since(*t).as_secs_f64())
-            .fold(0.0, f64::max);
+        let since = |fp: &FocalPlane, t0: &[BusTime]| {
+            fp.fleet
+                .segments
+                .iter()
+                .zip(t0)
+                .map(|(e, t)| e.now().since(*t).as_secs_f64())
+                .fold(0.0, f64::max)
+        };
+        let motion_s = since(self.fp, &t0);
+        let t1: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
         // Where the firmware says every robot is now: a robot stopped because its neighbour
         // collided is short of its plan's end, and its next trajectory must start where it is
         // (the firmware refuses to arm one that does not).
         let firmware = self.fp.positions();
+        let readback_s = since(self.fp, &t1);
         let finals = plan.final_poses();
         for r in ok {
             if self.failures.contains_key(&r) {
@@ -127,7 +183,10 @@ impl Loop<'_> {
                 self.fail(r, "position", e.to_string());
             }
         }
-        (upload_s, motion_s)
+        Motion {
+            motion_s,
+            readback_s,
+        }
     }
 
     /// Lets every segment run for `duration`, stopping a robot's same-segment neighbours at

@@ -84,6 +84,13 @@ pub struct ReconfigConfig {
     /// the short way to the range end. Default 1: the first correction, where every robot
     /// near the seam still has the blind move's tens of um to make up.
     pub last_wrap_iteration: usize,
+    /// Plan and upload the blind move before the reconfiguration starts (while the previous
+    /// field is still being observed: the robots hold still and the next targets are known),
+    /// so the reconfiguration starts with the sync pulse. The paper: "the on-board firmware
+    /// can store up to 50 pre-computed, collision-free trajectories per positioner, enabling
+    /// the host software to pipeline target assignment and correction without additional
+    /// communication overhead". The preload's time is reported apart from the total.
+    pub preload_blind: bool,
 }
 
 impl Default for ReconfigConfig {
@@ -100,6 +107,7 @@ impl Default for ReconfigConfig {
             motion_margin_s: 2.0,
             correct_above_um: 1.0,
             last_wrap_iteration: 1,
+            preload_blind: true,
         }
     }
 }
@@ -180,7 +188,13 @@ pub fn reconfigure(
     let before: Vec<usize> = lp.failures.keys().copied().collect();
     // A robot the planner could not take to its target still has its part of the plan (out of
     // its neighbours' way, or as far as it got): it runs, then the robot counts as failed.
-    let (upload_s, motion_s) = lp.execute(&out.plan, 0, progress, 0);
+    let up = lp.upload(&out.plan, 0, progress, 0);
+    let preload = cfg.preload_blind.then_some(TimeSplit {
+        planning_s,
+        upload_s: up.upload_s,
+        ..TimeSplit::default()
+    });
+    let m = lp.run(&out.plan, &up, progress, 0);
     for (r, s) in out.status.iter().enumerate() {
         if let PlanStatus::Blocked(why) = s
             && targets[r].is_some()
@@ -194,10 +208,10 @@ pub fn reconfigure(
     }
     lp.forget_new_failures(&mut est, &before);
     let mut time = TimeSplit {
-        planning_s,
-        upload_s,
-        motion_s,
-        fvc_s: cfg.fvc_time_s * cfg.exposures.max(1) as f64,
+        planning_s: if preload.is_some() { 0.0 } else { planning_s },
+        upload_s: if preload.is_some() { 0.0 } else { up.upload_s },
+        motion_s: m.motion_s,
+        fvc_s: fvc_s(cfg, m.readback_s),
         processing_s: 0.0,
     };
     let mut moved_now = out.plan.trajectories.iter().filter(|t| moves(t)).count();
@@ -247,7 +261,7 @@ pub fn reconfigure(
         moved_now = cplan.trajectories.iter().filter(|t| moves(t)).count();
         let before: Vec<usize> = lp.failures.keys().copied().collect();
         let before_pose = lp.current.clone();
-        let (upload_s, motion_s) = lp.execute(&cplan, (k % 50) as u8, progress, k);
+        let (upload_s, m) = lp.execute(&cplan, (k % 50) as u8, progress, k);
         for t in cplan.trajectories.iter().filter(|t| moves(t)) {
             let r = t.robot;
             let (Some(a), Some(b)) = (before_pose.get(r), lp.current.get(r)) else {
@@ -262,8 +276,8 @@ pub fn reconfigure(
         time = TimeSplit {
             planning_s,
             upload_s,
-            motion_s,
-            fvc_s: cfg.fvc_time_s * cfg.exposures.max(1) as f64,
+            motion_s: m.motion_s,
+            fvc_s: fvc_s(cfg, m.readback_s),
             processing_s: 0.0,
         };
     }
@@ -273,9 +287,17 @@ pub fn reconfigure(
         robots: n,
         targeted,
         tolerance_um: cfg.tolerance_um,
+        preload,
         iterations,
         failures: lp.failures.into_values().collect(),
     })
+}
+
+/// Exposure and readout of one iteration's images, s. The positions are read back over the
+/// bus while the first exposure runs (the robots are still); only a read-back longer than
+/// that exposure adds to the time.
+fn fvc_s(cfg: &ReconfigConfig, readback_s: f64) -> f64 {
+    cfg.fvc_time_s * cfg.exposures.max(1) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
 }
 
 /// Emergency stop of the whole focal plane (for a Ctrl-C during a reconfiguration).

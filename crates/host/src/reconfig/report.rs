@@ -120,6 +120,9 @@ pub struct ReconfigReport {
     pub targeted: usize,
     /// Tolerance, um.
     pub tolerance_um: f64,
+    /// The blind move's planning and upload when they were done before the start
+    /// ([`super::ReconfigConfig::preload_blind`]): not in [`Self::total_s`].
+    pub preload: Option<TimeSplit>,
     /// Iterations.
     pub iterations: Vec<IterationReport>,
     /// Robots that dropped out.
@@ -167,6 +170,28 @@ impl ReconfigReport {
             "proc",
             "total"
         );
+        if let Some(p) = &self.preload {
+            let _ = writeln!(
+                s,
+                "{:>4} {:>6} {:>4} {:>4} | {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>6.2} {:>6.3} {:>6} {:>6} {:>6} {:>6}",
+                "pre",
+                "",
+                "",
+                "",
+                "",
+                "",
+                "",
+                "",
+                "",
+                "",
+                p.planning_s,
+                p.upload_s,
+                "-",
+                "-",
+                "-",
+                "-"
+            );
+        }
         let mut elapsed = 0.0;
         for it in &self.iterations {
             let t = &it.time;
@@ -205,9 +230,18 @@ impl ReconfigReport {
         }
         let _ = writeln!(
             s,
-            "total time {:.2} s (planning and processing: host CPU of this machine; upload and motion: bus clock)",
+            "total time {:.2} s from the sync start (planning and processing: host CPU of this machine; upload and motion: bus clock)",
             self.total_s()
         );
+        if let Some(p) = &self.preload {
+            let _ = writeln!(
+                s,
+                "preloaded before the start, while the previous field is observed: blind plan {:.2} s + upload {:.2} s (not in the total; with them {:.2} s)",
+                p.planning_s,
+                p.upload_s,
+                self.total_s() + p.total_s()
+            );
+        }
         if let Some(a) = self.final_accuracy() {
             let _ = writeln!(
                 s,
