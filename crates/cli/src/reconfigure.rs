@@ -39,9 +39,13 @@ pub(crate) struct ReconfigureArgs {
     #[arg(long, default_value_t = 1.0)]
     pub(crate) correct_above_um: f64,
     /// FVC exposures per iteration (each costs --fvc-time-s and is one more image for the
-    /// estimator, with its own dome turbulence).
-    #[arg(long, default_value_t = 2)]
-    pub(crate) exposures: usize,
+    /// estimator, with its own dome turbulence). Default: 2 on a plane less than 10
+    /// turbulence correlation lengths across (a module, a segment), else 1.
+    #[arg(long)]
+    pub(crate) exposures: Option<usize>,
+    /// FVC exposures of the image after the last correction (it only measures).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) final_exposures: usize,
     /// Simulation: dome turbulence, RMS um per axis (DESI: 3-8 um).
     #[arg(long, default_value_t = 4.0)]
     pub(crate) turbulence_um: f64,
@@ -161,7 +165,13 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         tolerance_um: a.tolerance_um,
         max_corrections: a.corrections,
         fvc_time_s: a.fvc_time_s,
-        exposures: a.exposures,
+        exposures: a.exposures.unwrap_or_else(|| {
+            tessera_host::reconfig::default_exposures(
+                &fp.layout,
+                a.fit_corr_mm.unwrap_or(a.turbulence_corr_mm),
+            )
+        }),
+        final_exposures: a.final_exposures,
         correct_above_um: a.correct_above_um,
         preload_blind: !a.no_preload,
         estimator: EstimatorConfig {

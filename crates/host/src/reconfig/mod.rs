@@ -64,6 +64,9 @@ pub struct ReconfigConfig {
     /// on the twin's module (10 seeds) this takes the final fraction within 5 um from 87.5 %
     /// to 99.5 % (BENCHMARKS.md, "Host") for 4 s more per iteration.
     pub exposures: usize,
+    /// FVC exposures of the image after the last correction. That image only measures (no
+    /// move follows it), so its noise affects the report, not the fibres. Default 1.
+    pub final_exposures: usize,
     /// Planner settings.
     pub planner: PlannerConfig,
     /// Corrections.
@@ -100,6 +103,7 @@ impl Default for ReconfigConfig {
             max_corrections: 2,
             fvc_time_s: 2.0,
             exposures: 2,
+            final_exposures: 1,
             planner: PlannerConfig::default(),
             correction: CorrectionConfig::default(),
             measure: MeasureConfig::default(),
@@ -147,6 +151,11 @@ pub fn reconfigure(
     progress: &mut dyn LoopProgress,
 ) -> Result<ReconfigReport, ReconfigError> {
     let n = fp.layout.robots.len();
+    // The image after the last correction, with its own exposure count.
+    let final_cfg = ReconfigConfig {
+        exposures: cfg.final_exposures,
+        ..cfg.clone()
+    };
     if targets.len() != n {
         return Err(ReconfigError::TargetCount(targets.len(), n));
     }
@@ -211,7 +220,7 @@ pub fn reconfigure(
         planning_s: if preload.is_some() { 0.0 } else { planning_s },
         upload_s: if preload.is_some() { 0.0 } else { up.upload_s },
         motion_s: m.motion_s,
-        fvc_s: fvc_s(cfg, m.readback_s),
+        fvc_s: fvc_s(cfg, 0, m.readback_s),
         processing_s: 0.0,
     };
     let mut moved_now = out.plan.trajectories.iter().filter(|t| moves(t)).count();
@@ -224,8 +233,11 @@ pub fn reconfigure(
     let mut k = 0;
     loop {
         let t_proc = Instant::now();
-        let obs = lp.observe(fvc, &mut est, targets, k, progress)?;
         let last = k >= cfg.max_corrections;
+        if last {
+            lp.cfg = &final_cfg;
+        }
+        let obs = lp.observe(fvc, &mut est, targets, k, progress)?;
         let to_correct = if last {
             Vec::new()
         } else {
@@ -277,7 +289,7 @@ pub fn reconfigure(
             planning_s,
             upload_s,
             motion_s: m.motion_s,
-            fvc_s: fvc_s(cfg, m.readback_s),
+            fvc_s: fvc_s(cfg, k, m.readback_s),
             processing_s: 0.0,
         };
     }
@@ -293,11 +305,41 @@ pub fn reconfigure(
     })
 }
 
-/// Exposure and readout of one iteration's images, s. The positions are read back over the
+/// The default exposures per image for `layout` under turbulence of correlation length
+/// `correlation_mm`: 2 when the plane is less than 10 correlation lengths across (the shorter
+/// side of its bounding box), else 1.
+///
+/// Why: each exposure's turbulence is fitted from the fiducials and the robots around each
+/// fibre, within about a correlation length. On a plane only a few correlation lengths
+/// across most fibres are that close to an edge, the fit is poorly pinned, and a second
+/// exposure (independent turbulence) is what halves the error: on the twin's module (2
+/// correlation lengths) it takes the final fraction within 5 um from 87.5 % to 99.5 %. On
+/// MUST and WST (30-37 across) one exposure already gives 99.7 % (BENCHMARKS.md, "Host").
+pub fn default_exposures(layout: &tessera_geometry::Layout, correlation_mm: f64) -> usize {
+    let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    for r in &layout.robots {
+        let c = r.calibration.centre_mm;
+        lo = [lo[0].min(c.x_mm), lo[1].min(c.y_mm)];
+        hi = [hi[0].max(c.x_mm), hi[1].max(c.y_mm)];
+    }
+    let across_mm = (hi[0] - lo[0]).min(hi[1] - lo[1]).max(0.0);
+    if across_mm < 10.0 * correlation_mm {
+        2
+    } else {
+        1
+    }
+}
+
+/// Exposure and readout of iteration `k`'s images, s. The positions are read back over the
 /// bus while the first exposure runs (the robots are still); only a read-back longer than
 /// that exposure adds to the time.
-fn fvc_s(cfg: &ReconfigConfig, readback_s: f64) -> f64 {
-    cfg.fvc_time_s * cfg.exposures.max(1) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
+fn fvc_s(cfg: &ReconfigConfig, k: usize, readback_s: f64) -> f64 {
+    let exposures = if k >= cfg.max_corrections {
+        cfg.final_exposures
+    } else {
+        cfg.exposures
+    };
+    cfg.fvc_time_s * exposures.max(1) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
 }
 
 /// Emergency stop of the whole focal plane (for a Ctrl-C during a reconfiguration).
