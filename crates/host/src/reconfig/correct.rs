@@ -16,9 +16,11 @@
 //! whole set goes through the planner's independent verifier, and robots it flags hold still.
 
 use tessera_geometry::{JointAngles, Layout, Point2};
+
+use super::ramp::{Staircase, push_ramp};
 use tessera_planner::{
-    AxisTrajectory, Finding, Obstacle, Plan, RobotTrajectory, VerificationReport, VerifyConfig,
-    Waypoint, WireGrid, verify,
+    AxisLimits, AxisTrajectory, Finding, MotionLimits, Obstacle, Plan, RobotTrajectory,
+    VerificationReport, VerifyConfig, Waypoint, WireGrid, verify,
 };
 
 /// Correction settings.
@@ -32,11 +34,13 @@ pub struct CorrectionConfig {
     /// [`Self::reversal_dwell_s`] at the overshoot), the same-direction approach presses the
     /// joint against the same flank and keeps the friction lag of the rotor on the same side.
     pub overshoot_deg: f64,
-    /// Speed cap of correction moves, deg/s. Default 20 deg/s: with `min_segment_s` = 25 ms
-    /// every velocity change, a reversal's included (<= 40 deg/s), stays inside the planner's
-    /// default limits (45 deg/s per step and 1,800 deg/s^2 x the shorter segment = 45 deg/s),
-    /// so the verifier accepts the moves.
+    /// Top speed of correction moves, deg/s; they ramp up and down inside `limits`
+    /// ([`super::ramp`]). Default: no cap below the limits, so the largest correction of an
+    /// iteration (tens of degrees for a fibre near its robot's centre) does not set the
+    /// iteration's motion time (at the former 20 deg/s cap it did: ~1 s).
     pub speed_deg_s: f64,
+    /// Motion limits the moves keep (the planner's, which the verifier checks).
+    pub limits: MotionLimits,
     /// The last stretch of every correction's final approach, deg, run at
     /// `approach_speed_deg_s`. Default 0.1 deg (6 um at the fibre, more than any later
     /// correction).
@@ -68,7 +72,8 @@ impl Default for CorrectionConfig {
         Self {
             gain: 1.0,
             overshoot_deg: 0.2,
-            speed_deg_s: 20.0,
+            speed_deg_s: f64::INFINITY,
+            limits: MotionLimits::default(),
             approach_deg: 0.1,
             approach_speed_deg_s: 3.0,
             min_segment_s: 0.025,
@@ -276,23 +281,35 @@ impl Path {
         }
     }
 
-    /// To `to` at `speed_deg_s`; a final approach runs its last `approach_deg` slowly.
-    fn push(&mut self, to: f64, approach: bool, cfg: &CorrectionConfig, grid: &WireGrid) {
+    /// To `to`, ramped (`stairs`); a final approach runs its last `approach_deg` slowly.
+    fn push(
+        &mut self,
+        to: f64,
+        approach: bool,
+        cfg: &CorrectionConfig,
+        stairs: &Staircase,
+        grid: &WireGrid,
+    ) {
         let d = to - self.at;
-        if approach && d.abs() > cfg.approach_deg + grid.angle_unit_deg {
-            self.segment(
-                to - d.signum() * cfg.approach_deg,
-                cfg.speed_deg_s,
-                cfg,
+        let slow_from = if approach {
+            cfg.approach_deg + grid.angle_unit_deg
+        } else {
+            0.0
+        };
+        if d.abs() > slow_from {
+            let end = to - d.signum() * (slow_from - grid.angle_unit_deg).max(0.0);
+            push_ramp(
+                &mut self.points,
+                &mut self.t,
+                &mut self.at,
+                end,
+                stairs,
                 grid,
             );
         }
-        let speed = if approach {
-            cfg.approach_speed_deg_s
-        } else {
-            cfg.speed_deg_s
-        };
-        self.segment(to, speed, cfg, grid);
+        if approach {
+            self.segment(to, cfg.approach_speed_deg_s, cfg, grid);
+        }
     }
 }
 
@@ -301,8 +318,10 @@ fn axis_move(
     to: f64,
     last_dir: f64,
     cfg: &CorrectionConfig,
+    lim: &AxisLimits,
     grid: &WireGrid,
 ) -> (AxisTrajectory, f64) {
+    let stairs = Staircase::within(lim, cfg.speed_deg_s, grid);
     let d = to - from;
     if d.abs() < grid.angle_unit_deg * 0.5 {
         return (AxisTrajectory::hold(from), last_dir);
@@ -316,9 +335,9 @@ fn axis_move(
     if last_dir != 0.0 && dir != last_dir {
         // Overshoot in the correction's direction, wait there for the firmware to take up the
         // play, come back in the usual one.
-        path.push(to - last_dir * cfg.overshoot_deg, false, cfg, grid);
+        path.push(to - last_dir * cfg.overshoot_deg, false, cfg, &stairs, grid);
         path.dwell(cfg.reversal_dwell_s, grid);
-        path.push(to, true, cfg, grid);
+        path.push(to, true, cfg, &stairs, grid);
         (
             AxisTrajectory {
                 start_deg: grid.round_angle(from),
@@ -327,7 +346,7 @@ fn axis_move(
             last_dir,
         )
     } else {
-        path.push(to, true, cfg, grid);
+        path.push(to, true, cfg, &stairs, grid);
         (
             AxisTrajectory {
                 start_deg: grid.round_angle(from),
@@ -350,14 +369,15 @@ pub fn correction_plan(
     cfg: &CorrectionConfig,
 ) -> (Plan, Vec<usize>) {
     let grid = WireGrid::default();
+    let lim = cfg.limits;
     let mut plan = Plan::hold(current).quantize(&grid);
     let mut dirs = last_dir.to_vec();
     for &(robot, to) in moves {
         let (Some(from), Some(d)) = (current.get(robot), dirs.get_mut(robot)) else {
             continue;
         };
-        let (alpha, da) = axis_move(from.alpha_deg, to.alpha_deg, d[0], cfg, &grid);
-        let (beta, db) = axis_move(from.beta_deg, to.beta_deg, d[1], cfg, &grid);
+        let (alpha, da) = axis_move(from.alpha_deg, to.alpha_deg, d[0], cfg, &lim.alpha, &grid);
+        let (beta, db) = axis_move(from.beta_deg, to.beta_deg, d[1], cfg, &lim.beta, &grid);
         *d = [da, db];
         if let Some(t) = plan.trajectories.get_mut(robot) {
             *t = RobotTrajectory { robot, alpha, beta };
@@ -398,8 +418,22 @@ pub fn correction_plan(
                 // The overshoot swept into a neighbour (targets may be 10 um apart): move
                 // straight instead, accepting the backlash of a reversed approach.
                 direct.push(r);
-                let (alpha, da) = axis_move(c.alpha_deg, to.alpha_deg, 0.0, &no_overshoot, &grid);
-                let (beta, db) = axis_move(c.beta_deg, to.beta_deg, 0.0, &no_overshoot, &grid);
+                let (alpha, da) = axis_move(
+                    c.alpha_deg,
+                    to.alpha_deg,
+                    0.0,
+                    &no_overshoot,
+                    &lim.alpha,
+                    &grid,
+                );
+                let (beta, db) = axis_move(
+                    c.beta_deg,
+                    to.beta_deg,
+                    0.0,
+                    &no_overshoot,
+                    &lim.beta,
+                    &grid,
+                );
                 *t = RobotTrajectory {
                     robot: r,
                     alpha,
@@ -550,7 +584,8 @@ mod tests {
     fn reversed_corrections_overshoot_and_come_back() {
         let grid = WireGrid::default();
         let cfg = CorrectionConfig::default();
-        let (a, d) = axis_move(100.0, 99.9, 1.0, &cfg, &grid);
+        let lim = AxisLimits::default();
+        let (a, d) = axis_move(100.0, 99.9, 1.0, &cfg, &lim, &grid);
         assert_eq!(d, 1.0);
         // Overshoot to 99.7, hold there while the firmware takes up the play, back to 99.8 at
         // speed, the last 0.1 deg slowly.
@@ -566,13 +601,14 @@ mod tests {
             (last - 0.1 / cfg.approach_speed_deg_s).abs() < 1e-3,
             "{last}"
         );
-        let (b, d) = axis_move(100.0, 100.1, 1.0, &cfg, &grid);
+        let (b, d) = axis_move(100.0, 100.1, 1.0, &cfg, &lim, &grid);
         assert_eq!((b.waypoints.len(), d), (1, 1.0));
         assert!(b.waypoints[0].time_s >= cfg.min_segment_s);
-        // A long correction runs at speed, then approaches slowly.
-        let (c, _) = axis_move(100.0, 110.0, 1.0, &cfg, &grid);
-        assert_eq!(c.waypoints.len(), 2);
-        assert!((c.waypoints[0].time_s - 9.9 / cfg.speed_deg_s).abs() < 1e-3);
+        // A long correction ramps up and down (40.5, 81, 40.5 deg/s), then approaches slowly.
+        let (c, _) = axis_move(100.0, 110.0, 1.0, &cfg, &lim, &grid);
+        assert_eq!(c.waypoints.len(), 4, "{:?}", c.waypoints);
+        assert!((c.waypoints[2].angle_deg - 109.9).abs() < 1e-9);
+        assert!(c.waypoints[2].time_s < 0.16, "{:?}", c.waypoints);
     }
 
     #[test]

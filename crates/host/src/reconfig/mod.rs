@@ -27,6 +27,7 @@ mod execute;
 pub mod field;
 mod moves;
 mod observe;
+pub mod ramp;
 pub mod report;
 pub mod targets;
 
