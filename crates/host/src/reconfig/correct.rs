@@ -127,7 +127,7 @@ pub fn corrected_joints(
     // (`tessera_geometry::wrap_alpha_into`): a correction that points past an end of the
     // [0, 360] deg range comes back as the same direction a full turn the other way. That is
     // a large move through the neighbours' space, which the loop executes as a planned,
-    // collision-checked move ([`is_wrap`], [`wrap_plan`]) instead of dropping it.
+    // collision-checked move ([`is_wrap`], [`super::wrap`]) instead of dropping it.
     r.calibration
         .inverse(aim, &ins.joint_ranges, ins.elbow, Some(commanded.alpha_deg))
 }
@@ -140,116 +140,6 @@ pub const WRAP_TRAVEL_DEG: f64 = 90.0;
 /// [`corrected_joints`]).
 pub fn is_wrap(from: JointAngles, to: JointAngles) -> bool {
     (to.alpha_deg - from.alpha_deg).abs() > WRAP_TRAVEL_DEG
-}
-
-/// The short-way alternative of a wrap: alpha stopped at the range end it would cross, beta as
-/// solved.
-pub fn clamped_at_range_end(layout: &Layout, from: JointAngles, to: JointAngles) -> JointAngles {
-    let r = &layout.instrument.joint_ranges;
-    let d = (to.alpha_deg - from.alpha_deg + 180.0).rem_euclid(360.0) - 180.0;
-    JointAngles::new(
-        (from.alpha_deg + d).clamp(r.alpha_min_deg, r.alpha_max_deg),
-        to.beta_deg,
-    )
-}
-
-/// Plans the wraps `(robot, to)` with the planner (collision-free, like a blind move) while
-/// every other robot is a fixed obstacle where it stands. Returns the plan and the robots the
-/// planner could not bring to their wrapped pose (they hold, with the reason).
-pub fn wrap_plan(
-    layout: &Layout,
-    current: &[JointAngles],
-    wraps: &[(usize, JointAngles)],
-    disabled: &[bool],
-    cfg: &tessera_planner::PlannerConfig,
-) -> Result<(Plan, Vec<(usize, String)>), tessera_planner::PlanError> {
-    let n = current.len();
-    let mut targets: Vec<Option<JointAngles>> = vec![None; n];
-    let mut fixed = vec![true; n];
-    for &(r, to) in wraps {
-        if let (Some(t), Some(f)) = (targets.get_mut(r), fixed.get_mut(r))
-            && !disabled.get(r).copied().unwrap_or(true)
-        {
-            *t = Some(to);
-            *f = false;
-        }
-    }
-    // The planner refuses to start from any contact in the model, anywhere on the plane. A
-    // contact between robots that are neither a wrapping robot nor one of its neighbours or
-    // their neighbours has nothing to do with the wraps: those robots are planned as folded
-    // obstacles (their real trajectories hold, below) and the planner is asked again.
-    let nb = layout.neighbours();
-    let mut near = vec![false; n];
-    for &(r, _) in wraps {
-        for &a in std::iter::once(&r).chain(&nb.robots[r]) {
-            for &b in std::iter::once(&a).chain(&nb.robots[a]) {
-                if let Some(x) = near.get_mut(b) {
-                    *x = true;
-                }
-            }
-        }
-    }
-    let fold = layout.instrument.joint_ranges.beta_max_deg;
-    let mut start = current.to_vec();
-    let mut tries = 0;
-    let out = loop {
-        let req = tessera_planner::PlanRequest {
-            current: start.clone(),
-            targets: targets.clone(),
-            disabled: fixed.clone(),
-        };
-        match tessera_planner::plan(layout, &req, cfg) {
-            Err(e @ tessera_planner::PlanError::StartInContact { .. }) if tries < 16 => {
-                tries += 1;
-                let tessera_planner::PlanError::StartInContact { robot, other, .. } = &e else {
-                    return Err(e);
-                };
-                let other = other
-                    .strip_prefix("robot ")
-                    .and_then(|x| x.parse::<usize>().ok());
-                let pair: Vec<usize> = std::iter::once(*robot).chain(other).collect();
-                if pair.iter().any(|r| near.get(*r).copied().unwrap_or(true)) {
-                    return Err(e);
-                }
-                for r in pair {
-                    if let Some(p) = start.get_mut(r) {
-                        p.beta_deg = fold;
-                    }
-                }
-            }
-            x => break x?,
-        }
-    };
-    let mut blocked = Vec::new();
-    let mut plan = Plan::hold(current);
-    for &(r, _) in wraps {
-        match (out.status.get(r), out.plan.trajectories.get(r)) {
-            (Some(tessera_planner::RobotStatus::Blocked(why)), _) => {
-                blocked.push((
-                    r,
-                    format!("wrap across the alpha range end blocked: {why:?}"),
-                ));
-            }
-            (_, Some(t)) => {
-                if let Some(slot) = plan.trajectories.get_mut(r) {
-                    *slot = t.clone();
-                }
-            }
-            _ => {}
-        }
-    }
-    Ok((plan, blocked))
-}
-
-/// `small` with the trajectories of `robots` taken from `wraps` (both plans cover every robot).
-pub fn merge_wraps(small: &Plan, wraps: &Plan, robots: &[usize]) -> Plan {
-    let mut out = small.clone();
-    for &r in robots {
-        if let (Some(o), Some(w)) = (out.trajectories.get_mut(r), wraps.trajectories.get(r)) {
-            *o = w.clone();
-        }
-    }
-    out
 }
 
 /// Waypoints of one axis under construction.
@@ -313,7 +203,7 @@ impl Path {
     }
 }
 
-fn axis_move(
+pub(super) fn axis_move(
     from: f64,
     to: f64,
     last_dir: f64,

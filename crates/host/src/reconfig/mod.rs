@@ -30,6 +30,7 @@ mod observe;
 pub mod ramp;
 pub mod report;
 pub mod targets;
+pub mod wrap;
 
 use std::collections::BTreeMap;
 use std::time::Instant;

@@ -5,10 +5,10 @@
 use tessera_geometry::{JointAngles, Layout, Point2};
 use tessera_planner::{Finding, Plan, VerifyConfig, verify};
 
-use super::correct;
 use super::estimate::Estimator;
 use super::execute::Loop;
 use super::observe::Observation;
+use super::{correct, wrap};
 
 impl Loop<'_> {
     /// Reads where every robot is and who answers; robots with an unknown position (silent,
@@ -126,7 +126,7 @@ impl Loop<'_> {
                 Ok(j) if correct::is_wrap(self.current[r], j) => {
                     // A full turn is a planned move of seconds: take the short way to the range
                     // end instead when that lands well inside the tolerance.
-                    let short = correct::clamped_at_range_end(model, self.current[r], j);
+                    let short = wrap::clamped_at_range_end(model, self.current[r], j);
                     let miss_um = model.robots[r].calibration.forward(short).distance(t) * 1e3;
                     let wrap = may_wrap && miss_um > 0.5 * self.cfg.tolerance_um;
                     out.push((r, if wrap { j } else { short }));
@@ -153,7 +153,7 @@ impl Loop<'_> {
             .iter()
             .copied()
             .partition(|(r, j)| correct::is_wrap(self.current[*r], *j));
-        let (mut plan, held) = correct::correction_plan(
+        let (plan, held) = correct::correction_plan(
             model,
             &self.current,
             &small,
@@ -165,13 +165,19 @@ impl Loop<'_> {
         if wraps.is_empty() {
             return (plan, held, 0);
         }
+        // Each wrap first as the robot's own shallow-fold turn among still neighbours; those
+        // the verifier flags (or that no fold clears) go to the planner.
+        let (mut plan, direct, wraps) = self.direct_wraps(model, plan, &wraps, &disabled);
+        if wraps.is_empty() {
+            return (plan, held, direct);
+        }
         // Planned on the nominal layout the blind move was planned on (the learned offsets
         // shift whole robots and can show contacts the real arms do not have, which the
         // planner refuses to start from); the learned model if the nominal one has a contact.
         let nominal = &self.fp.layout;
-        let wrap = correct::wrap_plan(nominal, &self.current, &wraps, &disabled, &self.cfg.planner)
+        let wrap = wrap::wrap_plan(nominal, &self.current, &wraps, &disabled, &self.cfg.planner)
             .or_else(|_| {
-                correct::wrap_plan(model, &self.current, &wraps, &disabled, &self.cfg.planner)
+                wrap::wrap_plan(model, &self.current, &wraps, &disabled, &self.cfg.planner)
             });
         let (wplan, blocked) = match wrap {
             Ok(x) => x,
@@ -202,7 +208,7 @@ impl Loop<'_> {
             if ok.is_empty() {
                 break;
             }
-            let merged = correct::merge_wraps(&plan, &wplan, &ok);
+            let merged = wrap::merge_wraps(&plan, &wplan, &ok);
             let report = verify(model, &merged, &self.current, &disabled, &vcfg);
             let found = correct::new_findings(&report, model, &merged, &self.current);
             let involved: Vec<usize> = found.iter().flat_map(Finding::robots).collect();
@@ -220,7 +226,54 @@ impl Loop<'_> {
             tracing::info!(robot = r, "correction held by the verifier");
         }
         let wrapped = if plan_has_wraps { ok.len() } else { 0 };
-        (plan, held, wrapped)
+        (plan, held, direct + wrapped)
+    }
+
+    /// `plan` with the wraps that [`wrap::direct_wrap`] can make and the verifier passes;
+    /// returns it, their count, and the wraps left for the planner.
+    fn direct_wraps(
+        &self,
+        model: &Layout,
+        plan: Plan,
+        wraps: &[(usize, JointAngles)],
+        disabled: &[bool],
+    ) -> (Plan, usize, Vec<(usize, JointAngles)>) {
+        let nb = model.neighbours();
+        let mut merged = plan.clone();
+        let mut direct = Vec::new();
+        let mut rest = Vec::new();
+        for &(r, to) in wraps {
+            match wrap::direct_wrap(model, &nb, &self.current, r, to, &self.cfg.correction) {
+                Some(t) => {
+                    merged.trajectories[r] = t;
+                    direct.push(r);
+                }
+                None => rest.push((r, to)),
+            }
+        }
+        if direct.is_empty() {
+            return (plan, 0, rest);
+        }
+        let vcfg = VerifyConfig::default();
+        let report = verify(model, &merged, &self.current, disabled, &vcfg);
+        let found = correct::new_findings(&report, model, &merged, &self.current);
+        let involved: Vec<usize> = found.iter().flat_map(Finding::robots).collect();
+        if involved.iter().any(|r| !direct.contains(r)) {
+            // A finding between robots that do not wrap: not this step's doing, but the
+            // merged plan is not the verified small plan any more; keep that one.
+            rest.extend(wraps.iter().filter(|w| direct.contains(&w.0)));
+            return (plan, 0, rest);
+        }
+        let mut kept = 0;
+        for &(r, to) in wraps.iter().filter(|w| direct.contains(&w.0)) {
+            if involved.contains(&r) {
+                merged.trajectories[r] = plan.trajectories[r].clone();
+                rest.push((r, to));
+            } else {
+                kept += 1;
+            }
+        }
+        (merged, kept, rest)
     }
 
     /// Robots that failed since `before` no longer follow their commands: the estimator
