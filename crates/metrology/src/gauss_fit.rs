@@ -165,15 +165,8 @@ fn normal_equations(
 ) -> f64 {
     let n = layout.n();
     let Workspace {
-        weights,
-        a,
-        g,
-        px,
-        py,
-        jac,
+        weights, px, py, ..
     } = ws;
-    a.iter_mut().for_each(|v| *v = 0.0);
-    g.iter_mut().for_each(|v| *v = 0.0);
     px.resize_with(p.sources.len(), Profile::default);
     py.resize_with(p.sources.len(), Profile::default);
     for (k, src) in p.sources.iter().enumerate() {
@@ -184,6 +177,67 @@ fn normal_equations(
         weights.clear();
         weights.resize(stamp.data.len(), 0.0);
     }
+    // The accumulation is the fit's inner loop: with the parameter count known at compile time
+    // (one source: 4 or 5 parameters, the common case) it runs on fixed-size arrays the
+    // compiler unrolls; the sums and their order are the same on both paths.
+    match n {
+        4 => accumulate::<4>(stamp, layout, p, noise, ws, reuse_weights),
+        5 => accumulate::<5>(stamp, layout, p, noise, ws, reuse_weights),
+        _ => accumulate_any(stamp, layout, p, noise, ws, reuse_weights),
+    }
+}
+
+/// The model and its Jacobian at pixel `(i, j)` into `jac` (length `layout.n()`).
+#[inline(always)]
+fn model_and_jacobian(
+    layout: &Layout,
+    p: &Params,
+    px: &[Profile],
+    py: &[Profile],
+    i: usize,
+    j: usize,
+    jac: &mut [f64],
+) -> f64 {
+    let mut m = p.background;
+    let mut dsig = 0.0;
+    for (s, src) in p.sources.iter().enumerate() {
+        let (ex, ey) = (px[s].e[i], py[s].e[j]);
+        let f = src[2];
+        m += f * ex * ey;
+        jac[3 * s] = f * px[s].dc[i] * ey;
+        jac[3 * s + 1] = f * ex * py[s].dc[j];
+        jac[3 * s + 2] = ex * ey;
+        dsig += f * (px[s].ds[i] * ey + ex * py[s].ds[j]);
+    }
+    let mut idx = 3 * layout.n_sources;
+    if layout.fit_sigma {
+        jac[idx] = dsig;
+        idx += 1;
+    }
+    jac[idx] = 1.0;
+    m
+}
+
+/// [`normal_equations`]' accumulation for `N` parameters.
+fn accumulate<const N: usize>(
+    stamp: &Stamp,
+    layout: &Layout,
+    p: &Params,
+    noise: PixelNoise,
+    ws: &mut Workspace,
+    reuse_weights: bool,
+) -> f64 {
+    let Workspace {
+        weights,
+        a,
+        g,
+        px,
+        py,
+        ..
+    } = ws;
+    let mut aa = [[0.0; N]; N];
+    let mut gg = [0.0; N];
+    let mut jac = [0.0; N];
     let mut chi2 = 0.0;
     for j in 0..stamp.height {
         for i in 0..stamp.width {
@@ -191,23 +245,59 @@ fn normal_equations(
             if !stamp.valid[k] {
                 continue;
             }
-            let mut m = p.background;
-            let mut dsig = 0.0;
-            for (s, src) in p.sources.iter().enumerate() {
-                let (ex, ey) = (px[s].e[i], py[s].e[j]);
-                let f = src[2];
-                m += f * ex * ey;
-                jac[3 * s] = f * px[s].dc[i] * ey;
-                jac[3 * s + 1] = f * ex * py[s].dc[j];
-                jac[3 * s + 2] = ex * ey;
-                dsig += f * (px[s].ds[i] * ey + ex * py[s].ds[j]);
+            let m = model_and_jacobian(layout, p, px, py, i, j, &mut jac);
+            if !reuse_weights {
+                weights[k] = 1.0 / noise.variance(m);
             }
-            let mut idx = 3 * layout.n_sources;
-            if layout.fit_sigma {
-                jac[idx] = dsig;
-                idx += 1;
+            let w = weights[k];
+            let r = stamp.data[k] - m;
+            chi2 += w * r * r;
+            for r_i in 0..N {
+                let wj = w * jac[r_i];
+                gg[r_i] += wj * r;
+                for c in 0..=r_i {
+                    aa[r_i][c] += wj * jac[c];
+                }
             }
-            jac[idx] = 1.0;
+        }
+    }
+    for r_i in 0..N {
+        g[r_i] = gg[r_i];
+        for c in 0..N {
+            a[r_i * N + c] = if c <= r_i { aa[r_i][c] } else { aa[c][r_i] };
+        }
+    }
+    chi2
+}
+
+/// [`normal_equations`]' accumulation for any parameter count.
+fn accumulate_any(
+    stamp: &Stamp,
+    layout: &Layout,
+    p: &Params,
+    noise: PixelNoise,
+    ws: &mut Workspace,
+    reuse_weights: bool,
+) -> f64 {
+    let n = layout.n();
+    let Workspace {
+        weights,
+        a,
+        g,
+        px,
+        py,
+        jac,
+    } = ws;
+    a.iter_mut().for_each(|v| *v = 0.0);
+    g.iter_mut().for_each(|v| *v = 0.0);
+    let mut chi2 = 0.0;
+    for j in 0..stamp.height {
+        for i in 0..stamp.width {
+            let k = j * stamp.width + i;
+            if !stamp.valid[k] {
+                continue;
+            }
+            let m = model_and_jacobian(layout, p, px, py, i, j, jac);
             if !reuse_weights {
                 weights[k] = 1.0 / noise.variance(m);
             }
@@ -261,13 +351,14 @@ pub(crate) fn fit(
     let mut next = vec![0.0; n];
     let mut converged = false;
     let mut iterations = 0;
+    let mut chi2 = f64::INFINITY;
     for pass in 0..2 {
         let tol = if pass == 0 {
             10.0 * tolerance_px
         } else {
             tolerance_px
         };
-        let mut chi2 = normal_equations(stamp, &layout, &p, noise, &mut ws, false);
+        chi2 = normal_equations(stamp, &layout, &p, noise, &mut ws, false);
         trial.weights.clone_from(&ws.weights);
         let mut lambda = 1e-3;
         converged = false;
@@ -321,8 +412,9 @@ pub(crate) fn fit(
         }
     }
     // Fisher information at the solution (weights of the second pass's start, which the
-    // solution differs from by less than the tolerance).
-    let chi2 = normal_equations(stamp, &layout, &p, noise, &mut ws, true);
+    // solution differs from by less than the tolerance): `ws` holds the normal equations and
+    // `chi2` of the accepted parameters under those weights (recomputed at each pass's start,
+    // swapped in with every accepted step).
     let cov = linalg::invert_spd(&ws.a, n)?;
     let variances = (0..layout.n_sources)
         .map(|k| {

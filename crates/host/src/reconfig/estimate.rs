@@ -35,7 +35,13 @@
 //! With the fit off ([`EstimatorConfig::turbulence_fit`] = false) the same conditional mean is
 //! taken with `t_k = 0`: the exposures are combined, the turbulence is not removed.
 
-use super::field::{BasisRow, FieldBasis, FieldShape, conjugate_gradients, dot_row, scatter_row};
+mod normal;
+mod track;
+
+use normal::{Member, NormalEquations};
+use track::{chi2, conditional_offset, precision};
+
+use super::field::{FieldBasis, FieldShape, Tap, field_at_taps};
 
 /// Estimator settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,6 +80,9 @@ pub struct EstimatorConfig {
     pub tolerance: f64,
     /// Most solver iterations.
     pub max_iterations: usize,
+    /// Threads of the solver; 0: one per core (`std::thread::available_parallelism`). The
+    /// result does not depend on it beyond floating-point summation order.
+    pub threads: usize,
 }
 
 impl Default for EstimatorConfig {
@@ -90,6 +99,7 @@ impl Default for EstimatorConfig {
             outlier_sigmas: 5.0,
             tolerance: 1e-3,
             max_iterations: 400,
+            threads: 0,
         }
     }
 }
@@ -125,7 +135,8 @@ struct Obs {
     y: [f64; 2],
     sigma2: f64,
     model: [f64; 2],
-    rows: [BasisRow; 2],
+    /// Range of its taps in [`Estimator::taps`].
+    taps: std::ops::Range<usize>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -143,7 +154,7 @@ struct FidObs {
     exposure: usize,
     y: [f64; 2],
     sigma2: f64,
-    rows: [BasisRow; 2],
+    taps: std::ops::Range<usize>,
     outlier: bool,
 }
 
@@ -186,6 +197,8 @@ pub struct Estimator {
     blind_var: Option<f64>,
     /// The last solve's weights (the next solve starts from them).
     warm: Vec<f64>,
+    /// The basis taps of every sighting, one arena (each sighting keeps its range).
+    taps: Vec<Tap>,
 }
 
 impl Estimator {
@@ -210,6 +223,7 @@ impl Estimator {
             exposures: 0,
             blind_var: None,
             warm: Vec::new(),
+            taps: Vec::new(),
         }
     }
 
@@ -226,7 +240,6 @@ impl Estimator {
     ) -> usize {
         let k = self.exposures;
         self.exposures += 1;
-        let rows = |p: [f64; 2]| self.basis.as_ref().map(|b| b.rows(p)).unwrap_or_default();
         for s in robots {
             let Some(t) = self.tracks.get(s.robot) else {
                 continue;
@@ -240,16 +253,18 @@ impl Estimator {
             if !ok || t.excluded {
                 continue;
             }
+            let moves = t.moves;
+            let taps = self.add_taps(s.measured_mm);
             let obs = Obs {
                 exposure: k,
-                moves: t.moves,
+                moves,
                 y: [
                     s.measured_mm[0] - s.model_mm[0],
                     s.measured_mm[1] - s.model_mm[1],
                 ],
                 sigma2: s.sigma_mm.max(1e-5).powi(2),
                 model: s.model_mm,
-                rows: rows(s.measured_mm),
+                taps,
             };
             if let Some(t) = self.tracks.get_mut(s.robot) {
                 t.obs.push(obs);
@@ -257,16 +272,26 @@ impl Estimator {
         }
         for f in fiducials {
             if f.residual_mm.iter().chain(&f.at_mm).all(|v| v.is_finite()) {
+                let taps = self.add_taps(f.at_mm);
                 self.fiducials.push(FidObs {
                     exposure: k,
                     y: f.residual_mm,
                     sigma2: f.sigma_mm.max(1e-5).powi(2),
-                    rows: rows(f.at_mm),
+                    taps,
                     outlier: false,
                 });
             }
         }
         k
+    }
+
+    /// Appends the basis taps at `p` to the arena; returns their range.
+    fn add_taps(&mut self, p: [f64; 2]) -> std::ops::Range<usize> {
+        let start = self.taps.len();
+        if let Some(b) = &self.basis {
+            b.taps(p, &mut self.taps);
+        }
+        start..self.taps.len()
     }
 
     /// Robot `robot` was commanded a correction move of `length_mm` at the fibre after the
@@ -335,30 +360,42 @@ impl Estimator {
         for f in &mut self.fiducials {
             f.outlier = false;
         }
-        let mut iterations = 0;
-        let mut weights = self.fit_fields(vb, &mut iterations);
-        let mut outliers = self.mark_outliers(&weights, vb);
-        if outliers > 0 {
-            weights = self.fit_fields(vb, &mut iterations);
-            outliers = self.mark_outliers(&weights, vb);
-        }
-        let j = self.basis.as_ref().map_or(0, FieldBasis::len);
-        let mut field2 = (0.0, 0usize);
-        let robots = self
+        // Each track's precision over its exposures (fixed within one solve).
+        let precisions: Vec<Vec<f64>> = self
             .tracks
             .iter()
             .map(|t| {
                 if t.excluded || t.obs.is_empty() {
+                    Vec::new()
+                } else {
+                    precision(t, vb)
+                }
+            })
+            .collect();
+        let mut iterations = 0;
+        let mut weights = self.fit_fields(&precisions, &mut iterations);
+        let mut outliers = self.mark_outliers(&weights, &precisions);
+        if outliers > 0 {
+            weights = self.fit_fields(&precisions, &mut iterations);
+            outliers = self.mark_outliers(&weights, &precisions);
+        }
+        let mut field2 = (0.0, 0usize);
+        let robots = self
+            .tracks
+            .iter()
+            .zip(&precisions)
+            .map(|(t, q)| {
+                if t.excluded || t.obs.is_empty() {
                     return None;
                 }
-                let z = residuals(t, &weights, j);
+                let z = self.residuals(t, &weights);
                 let last = t.obs.last()?;
                 if last.exposure + 1 == self.exposures && !weights.is_empty() {
-                    let f = field_at(&last.rows, &weights, last.exposure * j);
+                    let f = self.field_at(&last.taps, last.exposure, &weights);
                     field2.0 += 0.5 * (f[0] * f[0] + f[1] * f[1]);
                     field2.1 += 1;
                 }
-                let (u, var) = conditional_offset(t, &z, vb);
+                let (u, var) = conditional_offset(t, q, &z, vb);
                 Some(RobotEstimate {
                     position_mm: [last.model[0] + u[0], last.model[1] + u[1]],
                     sigma_um: var.max(0.0).sqrt() * 1e3,
@@ -380,279 +417,123 @@ impl Estimator {
         }
     }
 
-    /// Solves the bump weights of every exposure (empty without a turbulence fit).
-    ///
-    /// The preconditioner is block-Jacobi over the exposures: for each bump, the
-    /// exposures-square block of the operator (the robots tie each bump's weights of different
-    /// exposures together through their known moves, which is what a plain diagonal misses).
-    fn fit_fields(&mut self, vb: f64, iterations: &mut usize) -> Vec<f64> {
+    /// Solver threads to use.
+    fn threads(&self) -> usize {
+        match self.cfg.threads {
+            0 => std::thread::available_parallelism().map_or(1, usize::from),
+            t => t,
+        }
+    }
+
+    /// Solves the bump weights of every exposure (empty without a turbulence fit), from the
+    /// previous solve's weights.
+    fn fit_fields(&mut self, precisions: &[Vec<f64>], iterations: &mut usize) -> Vec<f64> {
         let Some(basis) = &self.basis else {
             return Vec::new();
         };
         let j = basis.len();
-        let ne = self.exposures;
-        let n = j * ne;
         let prior = 1.0 / basis.weight_variance.max(1e-300);
-        // blocks[bump][k * ne + l]
-        let mut blocks = vec![0.0; j * ne * ne];
-        for b in 0..j {
-            for k in 0..ne {
-                blocks[b * ne * ne + k * ne + k] = prior;
-            }
-        }
-        let mut rhs = vec![0.0; n];
+        let mut system = NormalEquations::new(
+            &self.taps,
+            basis.y_shift(),
+            j,
+            self.exposures,
+            prior,
+            self.threads(),
+        );
+        let mut members = Vec::new();
         for f in self.fiducials.iter().filter(|f| !f.outlier) {
-            let off = f.exposure * j;
-            for a in 0..2 {
-                for &(i, v) in &f.rows[a] {
-                    let v = f64::from(v);
-                    blocks[i as usize * ne * ne + f.exposure * ne + f.exposure] += v * v / f.sigma2;
-                }
-                scatter_row(&f.rows[a], &mut rhs, off, f.y[a] / f.sigma2);
-            }
+            members.clear();
+            members.push(Member {
+                exposure: f.exposure,
+                taps: f.taps.clone(),
+                y: f.y,
+            });
+            system.add_group(&members, &[1.0 / f.sigma2]);
         }
-        let precisions: Vec<Option<Vec<f64>>> = self
-            .tracks
-            .iter()
-            .map(|t| (!t.outlier && !t.obs.is_empty()).then(|| precision(t, vb)))
-            .collect();
-        for (t, q) in self.tracks.iter().zip(&precisions) {
-            let Some(q) = q else { continue };
-            let m = t.obs.len();
-            for (o, ob) in t.obs.iter().enumerate() {
-                for a in 0..2 {
-                    let qy: f64 = (0..m).map(|p| q[o * m + p] * t.obs[p].y[a]).sum();
-                    scatter_row(&ob.rows[a], &mut rhs, ob.exposure * j, qy);
-                    for (p, op) in t.obs.iter().enumerate() {
-                        add_block(
-                            &mut blocks,
-                            ne,
-                            &ob.rows[a],
-                            &op.rows[a],
-                            ob.exposure,
-                            op.exposure,
-                            q[o * m + p],
-                        );
-                    }
-                }
+        for (t, q) in self.tracks.iter().zip(precisions) {
+            if t.outlier || t.obs.is_empty() || q.is_empty() {
+                continue;
             }
+            members.clear();
+            members.extend(t.obs.iter().map(|o| Member {
+                exposure: o.exposure,
+                taps: o.taps.clone(),
+                y: o.y,
+            }));
+            system.add_group(&members, q);
         }
-        let inv_blocks: Vec<f64> = blocks
-            .chunks(ne * ne)
-            .flat_map(|b| invert(b.to_vec(), ne))
-            .collect();
-        let precondition = |r: &[f64], z: &mut [f64]| {
-            for b in 0..j {
-                let inv = &inv_blocks[b * ne * ne..(b + 1) * ne * ne];
-                for k in 0..ne {
-                    z[k * j + b] = (0..ne).map(|l| inv[k * ne + l] * r[l * j + b]).sum();
-                }
-            }
-        };
-        let fiducials = &self.fiducials;
-        let tracks = &self.tracks;
-        let mut apply = |x: &[f64], out: &mut [f64]| {
-            for (o, v) in out.iter_mut().zip(x) {
-                *o = v * prior;
-            }
-            for f in fiducials.iter().filter(|f| !f.outlier) {
-                let off = f.exposure * j;
-                for a in 0..2 {
-                    let v = dot_row(&f.rows[a], x, off);
-                    scatter_row(&f.rows[a], out, off, v / f.sigma2);
-                }
-            }
-            let mut z = Vec::new();
-            for (t, q) in tracks.iter().zip(&precisions) {
-                let Some(q) = q else { continue };
-                let m = t.obs.len();
-                for a in 0..2 {
-                    z.clear();
-                    z.extend(
-                        t.obs
-                            .iter()
-                            .map(|ob| dot_row(&ob.rows[a], x, ob.exposure * j)),
-                    );
-                    for (o, ob) in t.obs.iter().enumerate() {
-                        let qz: f64 = z.iter().enumerate().map(|(p, zp)| q[o * m + p] * zp).sum();
-                        scatter_row(&ob.rows[a], out, ob.exposure * j, qz);
-                    }
-                }
-            }
-        };
         // Warm start: the previous solve's fields of the earlier exposures.
-        let mut w = vec![0.0; n];
+        let mut w = vec![0.0; j * self.exposures];
         for (d, s) in w.iter_mut().zip(&self.warm) {
             *d = *s;
         }
-        *iterations += conjugate_gradients(
-            &mut apply,
-            &precondition,
-            &rhs,
-            &mut w,
-            self.cfg.tolerance,
-            self.cfg.max_iterations,
-        );
+        *iterations += system.solve(&mut w, self.cfg.tolerance, self.cfg.max_iterations);
         self.warm.clone_from(&w);
         w
     }
 
     /// Marks robots and fiducials that disagree with the fit by more than the threshold;
     /// returns how many.
-    fn mark_outliers(&mut self, w: &[f64], vb: f64) -> usize {
-        let j = self.basis.as_ref().map_or(0, FieldBasis::len);
+    fn mark_outliers(&mut self, w: &[f64], precisions: &[Vec<f64>]) -> usize {
         let lim2 = self.cfg.outlier_sigmas * self.cfg.outlier_sigmas;
-        let mut count = 0;
-        for t in &mut self.tracks {
-            if t.excluded || t.obs.len() < 2 {
-                continue;
-            }
-            let z = residuals(t, w, j);
-            let q = precision(t, vb);
-            let m = t.obs.len();
-            let mut chi2 = 0.0;
-            for (o, zo) in z.iter().enumerate() {
-                for (p, zp) in z.iter().enumerate() {
-                    chi2 += q[o * m + p] * (zo[0] * zp[0] + zo[1] * zp[1]);
+        let flags: Vec<bool> = self
+            .tracks
+            .iter()
+            .zip(precisions)
+            .map(|(t, q)| {
+                if t.excluded || t.obs.len() < 2 {
+                    return false;
                 }
-            }
-            t.outlier = chi2 > lim2 * (2 * m) as f64;
-            count += usize::from(t.outlier);
+                chi2(q, &self.residuals(t, w)) > lim2 * (2 * t.obs.len()) as f64
+            })
+            .collect();
+        let mut count = 0;
+        for (t, f) in self.tracks.iter_mut().zip(flags) {
+            t.outlier = f;
+            count += usize::from(f);
         }
         if !w.is_empty() {
-            for f in &mut self.fiducials {
-                let v = field_at(&f.rows, w, f.exposure * j);
-                let r2 = ((f.y[0] - v[0]).powi(2) + (f.y[1] - v[1]).powi(2)) / f.sigma2;
-                f.outlier = r2 > 2.0 * lim2;
-                count += usize::from(f.outlier);
+            let flags: Vec<bool> = self
+                .fiducials
+                .iter()
+                .map(|f| {
+                    let v = self.field_at(&f.taps, f.exposure, w);
+                    let r2 = ((f.y[0] - v[0]).powi(2) + (f.y[1] - v[1]).powi(2)) / f.sigma2;
+                    r2 > 2.0 * lim2
+                })
+                .collect();
+            for (f, o) in self.fiducials.iter_mut().zip(flags) {
+                f.outlier = o;
+                count += usize::from(o);
             }
         }
         count
     }
-}
 
-/// Adds `q * row_a[i] * row_b[i]` to the block of every bump `i` in both rows (rows are
-/// sorted by bump index).
-fn add_block(
-    blocks: &mut [f64],
-    ne: usize,
-    row_a: &BasisRow,
-    row_b: &BasisRow,
-    ka: usize,
-    kb: usize,
-    q: f64,
-) {
-    let mut ib = 0;
-    for &(i, va) in row_a {
-        while ib < row_b.len() && row_b[ib].0 < i {
-            ib += 1;
-        }
-        if let Some(&(jb, vb)) = row_b.get(ib)
-            && jb == i
-            && let Some(x) = blocks.get_mut(i as usize * ne * ne + ka * ne + kb)
-        {
-            *x += q * f64::from(va) * f64::from(vb);
-        }
+    /// The fitted turbulence of `exposure` at a sighting with taps `taps`.
+    fn field_at(&self, taps: &std::ops::Range<usize>, exposure: usize, w: &[f64]) -> [f64; 2] {
+        let Some(b) = &self.basis else {
+            return [0.0; 2];
+        };
+        let taps = self.taps.get(taps.clone()).unwrap_or(&[]);
+        field_at_taps(taps, w, exposure * b.len(), b.y_shift())
     }
-}
 
-fn field_at(rows: &[BasisRow; 2], w: &[f64], offset: usize) -> [f64; 2] {
-    [dot_row(&rows[0], w, offset), dot_row(&rows[1], w, offset)]
-}
-
-/// The track's residuals after the fitted turbulence.
-fn residuals(t: &Track, w: &[f64], j: usize) -> Vec<[f64; 2]> {
-    t.obs
-        .iter()
-        .map(|o| {
-            if w.is_empty() {
-                o.y
-            } else {
-                let f = field_at(&o.rows, w, o.exposure * j);
-                [o.y[0] - f[0], o.y[1] - f[1]]
-            }
-        })
-        .collect()
-}
-
-/// `C_i` of a track (module docs), row-major.
-fn covariance(t: &Track, vb: f64) -> Vec<f64> {
-    let m = t.obs.len();
-    let mut c = vec![0.0; m * m];
-    for (o, a) in t.obs.iter().enumerate() {
-        for (p, b) in t.obs.iter().enumerate() {
-            c[o * m + p] = vb + moved_var(t, a.moves.min(b.moves));
-        }
-        c[o * m + o] += a.sigma2;
+    /// The track's residuals after the fitted turbulence.
+    fn residuals(&self, t: &Track, w: &[f64]) -> Vec<[f64; 2]> {
+        t.obs
+            .iter()
+            .map(|o| {
+                if w.is_empty() {
+                    o.y
+                } else {
+                    let f = self.field_at(&o.taps, o.exposure, w);
+                    [o.y[0] - f[0], o.y[1] - f[1]]
+                }
+            })
+            .collect()
     }
-    c
-}
-
-/// `C_i^-1` (row-major), by Gauss-Jordan on the small symmetric positive-definite block.
-fn precision(t: &Track, vb: f64) -> Vec<f64> {
-    invert(covariance(t, vb), t.obs.len())
-}
-
-fn invert(mut a: Vec<f64>, m: usize) -> Vec<f64> {
-    let mut inv = vec![0.0; m * m];
-    for i in 0..m {
-        inv[i * m + i] = 1.0;
-    }
-    for c in 0..m {
-        let piv = a[c * m + c];
-        if piv.abs() < 1e-300 {
-            continue;
-        }
-        for k in 0..m {
-            a[c * m + k] /= piv;
-            inv[c * m + k] /= piv;
-        }
-        for r in 0..m {
-            if r == c {
-                continue;
-            }
-            let f = a[r * m + c];
-            if f == 0.0 {
-                continue;
-            }
-            for k in 0..m {
-                a[r * m + k] -= f * a[c * m + k];
-                inv[r * m + k] -= f * inv[c * m + k];
-            }
-        }
-    }
-    inv
-}
-
-/// Conditional mean and variance (per axis) of the robot's current offset `d + e_now` given
-/// its residuals `z`.
-fn conditional_offset(t: &Track, z: &[[f64; 2]], vb: f64) -> ([f64; 2], f64) {
-    let q = precision(t, vb);
-    let m = t.obs.len();
-    let now = t.obs.last().map_or(0, |o| o.moves);
-    // Cov(offset now, y_o) = vb + the variance of the moves before y_o (all made before now).
-    let c: Vec<f64> = t
-        .obs
-        .iter()
-        .map(|o| vb + moved_var(t, o.moves.min(now)))
-        .collect();
-    let mut u = [0.0; 2];
-    let mut cqc = 0.0;
-    for o in 0..m {
-        let mut qc = 0.0;
-        for p in 0..m {
-            qc += q[o * m + p] * c[p];
-            u[0] += c[o] * q[o * m + p] * z[p][0];
-            u[1] += c[o] * q[o * m + p] * z[p][1];
-        }
-        cqc += c[o] * qc;
-    }
-    (u, vb + moved_var(t, now) - cqc)
-}
-
-/// Summed variance of the track's first `m` moves, mm^2.
-fn moved_var(t: &Track, m: u32) -> f64 {
-    t.move_var.get(m as usize).copied().unwrap_or(0.0)
 }
 
 #[cfg(test)]

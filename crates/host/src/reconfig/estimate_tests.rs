@@ -65,7 +65,31 @@ fn loop_error_um(cfg: EstimatorConfig, seed: u64) -> f64 {
 }
 
 fn loop_error_with(cfg: EstimatorConfig, seed: u64, turb: Turbulence) -> f64 {
-    let layout = Layout::preset("segment").unwrap();
+    simulate_loop("segment", 1, cfg, seed, turb).final_rms_um
+}
+
+/// What [`simulate_loop`] saw.
+struct LoopOutcome {
+    /// Final true error RMS per axis, um.
+    final_rms_um: f64,
+    /// Per solve: estimate minus truth RMS per axis, um.
+    estimate_rms_um: Vec<f64>,
+    /// Per solve: wall time, s.
+    solve_s: Vec<f64>,
+    /// Per solve: solver iterations.
+    iterations: Vec<usize>,
+}
+
+/// A loop (blind move, two corrections, `exposures` images per iteration) on the robots and
+/// fiducials of `layout` with the metrology crate's turbulence.
+fn simulate_loop(
+    layout: &str,
+    exposures: usize,
+    cfg: EstimatorConfig,
+    seed: u64,
+    turb: Turbulence,
+) -> LoopOutcome {
+    let layout = Layout::preset(layout).unwrap();
     let robots: Vec<[f64; 2]> = layout
         .robots
         .iter()
@@ -90,44 +114,72 @@ fn loop_error_with(cfg: EstimatorConfig, seed: u64, turb: Turbulence) -> f64 {
         .collect();
     let mut commanded = vec![[0.0; 2]; robots.len()];
     let mut e = Estimator::new(robots.len(), &region, cfg);
+    let mut out = LoopOutcome {
+        final_rms_um: 0.0,
+        estimate_rms_um: Vec::new(),
+        solve_s: Vec::new(),
+        iterations: Vec::new(),
+    };
+    let rms_um = |v: &[[f64; 2]]| {
+        let s2: f64 = v
+            .iter()
+            .map(|o| 0.5 * (o[0] * o[0] + o[1] * o[1]))
+            .sum::<f64>();
+        (s2 / v.len() as f64).sqrt() * 1e3
+    };
     for k in 0..3 {
-        let field = TurbulenceField::new(&turb, seed * 10 + k).unwrap();
-        let sightings: Vec<RobotSighting> = robots
+        for x in 0..exposures {
+            let field =
+                TurbulenceField::new(&turb, seed * 10 + (k * exposures + x) as u64).unwrap();
+            let sightings: Vec<RobotSighting> = robots
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let truth = [p[0] + offset[i][0], p[1] + offset[i][1]];
+                    let d = field.displacement_mm(truth);
+                    RobotSighting {
+                        robot: i,
+                        measured_mm: [
+                            truth[0] + d[0] + centroid.sample(&mut rng),
+                            truth[1] + d[1] + centroid.sample(&mut rng),
+                        ],
+                        sigma_mm: 0.0011,
+                        model_mm: [p[0] + commanded[i][0], p[1] + commanded[i][1]],
+                    }
+                })
+                .collect();
+            let fsight: Vec<FiducialSighting> = fids
+                .iter()
+                .map(|p| {
+                    let d = field.displacement_mm(*p);
+                    FiducialSighting {
+                        at_mm: *p,
+                        residual_mm: [
+                            d[0] + fid_noise.sample(&mut rng),
+                            d[1] + fid_noise.sample(&mut rng),
+                        ],
+                        sigma_mm: 0.0005,
+                    }
+                })
+                .collect();
+            e.add_exposure(&sightings, &fsight);
+        }
+        let t = std::time::Instant::now();
+        let rep = e.solve();
+        out.solve_s.push(t.elapsed().as_secs_f64());
+        out.iterations.push(rep.iterations);
+        let err: Vec<[f64; 2]> = robots
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let truth = [p[0] + offset[i][0], p[1] + offset[i][1]];
-                let d = field.displacement_mm(truth);
-                RobotSighting {
-                    robot: i,
-                    measured_mm: [
-                        truth[0] + d[0] + centroid.sample(&mut rng),
-                        truth[1] + d[1] + centroid.sample(&mut rng),
-                    ],
-                    sigma_mm: 0.0011,
-                    model_mm: [p[0] + commanded[i][0], p[1] + commanded[i][1]],
-                }
+                let est = rep.robots[i].unwrap().position_mm;
+                [est[0] - p[0] - offset[i][0], est[1] - p[1] - offset[i][1]]
             })
             .collect();
-        let fsight: Vec<FiducialSighting> = fids
-            .iter()
-            .map(|p| {
-                let d = field.displacement_mm(*p);
-                FiducialSighting {
-                    at_mm: *p,
-                    residual_mm: [
-                        d[0] + fid_noise.sample(&mut rng),
-                        d[1] + fid_noise.sample(&mut rng),
-                    ],
-                    sigma_mm: 0.0005,
-                }
-            })
-            .collect();
-        e.add_exposure(&sightings, &fsight);
+        out.estimate_rms_um.push(rms_um(&err));
         if k == 2 {
             break;
         }
-        let rep = e.solve();
         for (i, p) in robots.iter().enumerate() {
             let est = rep.robots[i].unwrap().position_mm;
             // Move by target - estimate, with a move error.
@@ -139,12 +191,35 @@ fn loop_error_with(cfg: EstimatorConfig, seed: u64, turb: Turbulence) -> f64 {
             e.robot_moved(i, 0.0, false);
         }
     }
-    let s2: f64 = offset
-        .iter()
-        .map(|o| 0.5 * (o[0] * o[0] + o[1] * o[1]))
-        .sum::<f64>()
-        / offset.len() as f64;
-    s2.sqrt() * 1e3
+    out.final_rms_um = rms_um(&offset);
+    out
+}
+
+/// Solve time and accuracy at WST scale (32,004 robots, 1,524 fiducials), 1 and 2 exposures
+/// per iteration. Prints; run with
+/// `cargo test --release -p tessera-host --lib wst_scale -- --ignored --nocapture`.
+#[test]
+#[ignore = "WST-scale timing run (seconds); prints figures"]
+fn wst_scale_solve_figures() {
+    // `ESTIMATOR_TOLERANCES=1e-3,1e-2` sweeps the solver tolerance.
+    let tolerances: Vec<f64> = std::env::var("ESTIMATOR_TOLERANCES")
+        .ok()
+        .map(|v| v.split(',').filter_map(|t| t.parse().ok()).collect())
+        .unwrap_or_else(|| vec![EstimatorConfig::default().tolerance]);
+    for tolerance in tolerances {
+        for exposures in [1, 2] {
+            let cfg = EstimatorConfig {
+                tolerance,
+                ..EstimatorConfig::default()
+            };
+            let o = simulate_loop("wst", exposures, cfg, 5, Turbulence::default());
+            println!(
+                "wst, {exposures} exposure(s), tolerance {tolerance}: solve s {:.3?}, \
+                 iterations {:?}, estimate error um {:.4?}, final {:.4} um",
+                o.solve_s, o.iterations, o.estimate_rms_um, o.final_rms_um
+            );
+        }
+    }
 }
 
 #[test]

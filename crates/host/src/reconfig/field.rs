@@ -110,8 +110,19 @@ impl FieldBasis {
         self.len() == 0
     }
 
-    /// The rows of the x and y displacement at `p`.
-    pub fn rows(&self, p: [f64; 2]) -> [BasisRow; 2] {
+    /// Offset between a tap's x weight and its y weight ([`Tap`]): 0 for the curl-free shape
+    /// (both components are derivatives of the same bump), the bump count for the
+    /// independent one (the y field has its own weights).
+    pub fn y_shift(&self) -> u32 {
+        match self.shape {
+            FieldShape::CurlFree => 0,
+            FieldShape::Independent => (self.nx * self.ny) as u32,
+        }
+    }
+
+    /// Appends to `out` the taps of the displacement at `p`, sorted by weight index (one per
+    /// bump within the cut radius, ~28), and returns how many.
+    pub fn taps(&self, p: [f64; 2], out: &mut Vec<Tap>) -> usize {
         let cut = CUT_SIGMAS * self.sigma_mm;
         let s2 = self.sigma_mm * self.sigma_mm;
         let range = |a: usize, n: usize| {
@@ -126,9 +137,7 @@ impl FieldBasis {
             };
             lo..hi
         };
-        let cells = self.nx * self.ny;
-        let mut rx = Vec::with_capacity(60);
-        let mut ry = Vec::with_capacity(60);
+        let before = out.len();
         for iy in range(1, self.ny) {
             let dy = p[1] - (self.origin_mm[1] + iy as f64 * self.spacing_mm);
             for ix in range(0, self.nx) {
@@ -138,20 +147,75 @@ impl FieldBasis {
                     continue;
                 }
                 let phi = (-0.5 * d2 / s2).exp();
-                let i = (iy * self.nx + ix) as u32;
-                match self.shape {
-                    FieldShape::CurlFree => {
-                        rx.push((i, (-dx / s2 * phi) as f32));
-                        ry.push((i, (-dy / s2 * phi) as f32));
-                    }
-                    FieldShape::Independent => {
-                        rx.push((i, phi as f32));
-                        ry.push((i + cells as u32, phi as f32));
-                    }
-                }
+                let index = (iy * self.nx + ix) as u32;
+                out.push(match self.shape {
+                    FieldShape::CurlFree => Tap {
+                        index,
+                        x: (-dx / s2 * phi) as f32,
+                        y: (-dy / s2 * phi) as f32,
+                    },
+                    FieldShape::Independent => Tap {
+                        index,
+                        x: phi as f32,
+                        y: phi as f32,
+                    },
+                });
             }
         }
-        [rx, ry]
+        out.len() - before
+    }
+
+    /// The rows of the x and y displacement at `p` (the same as [`Self::taps`], one list per
+    /// component).
+    pub fn rows(&self, p: [f64; 2]) -> [BasisRow; 2] {
+        let mut taps = Vec::with_capacity(60);
+        self.taps(p, &mut taps);
+        let ys = self.y_shift();
+        [
+            taps.iter().map(|t| (t.index, t.x)).collect(),
+            taps.iter().map(|t| (t.index + ys, t.y)).collect(),
+        ]
+    }
+}
+
+/// How both displacement components at one point depend on one bump: the x component on
+/// weight `index` with coefficient `x`, the y component on weight `index +`
+/// [`FieldBasis::y_shift`] with coefficient `y`. One tap serves both axes, so a point's
+/// basis costs one index and two `f32` per bump (12 bytes) and one pass over them evaluates
+/// or scatters both components.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tap {
+    /// Weight index of the x component (within one exposure's weights).
+    pub index: u32,
+    /// Coefficient of the x component.
+    pub x: f32,
+    /// Coefficient of the y component.
+    pub y: f32,
+}
+
+/// Both components `(taps . w[offset..], taps . w[offset + y_shift..])` of a field at a point.
+pub fn field_at_taps(taps: &[Tap], w: &[f64], offset: usize, y_shift: u32) -> [f64; 2] {
+    let mut f = [0.0; 2];
+    for t in taps {
+        let i = offset + t.index as usize;
+        if let (Some(a), Some(b)) = (w.get(i), w.get(i + y_shift as usize)) {
+            f[0] += f64::from(t.x) * a;
+            f[1] += f64::from(t.y) * b;
+        }
+    }
+    f
+}
+
+/// `out[offset..] += u[0] * taps.x` and `out[offset + y_shift..] += u[1] * taps.y`.
+pub fn scatter_taps(taps: &[Tap], out: &mut [f64], offset: usize, y_shift: u32, u: [f64; 2]) {
+    for t in taps {
+        let i = offset + t.index as usize;
+        if let Some(o) = out.get_mut(i) {
+            *o += f64::from(t.x) * u[0];
+        }
+        if let Some(o) = out.get_mut(i + y_shift as usize) {
+            *o += f64::from(t.y) * u[1];
+        }
     }
 }
 
