@@ -81,6 +81,14 @@ pub(crate) struct ReconfigureArgs {
     /// on-board storage of pre-computed trajectories allows).
     #[arg(long)]
     pub(crate) no_preload: bool,
+    /// Simulation: start from the datum pose (the night's first field) instead of from a
+    /// previous field's configuration.
+    #[arg(long)]
+    pub(crate) from_datum: bool,
+    /// Simulation: seed of the previous field's random targets, which the plane is moved to
+    /// (untimed) before the reconfiguration (default: --target-seed + 1000).
+    #[arg(long)]
+    pub(crate) previous_seed: Option<u64>,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -209,6 +217,18 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             "protocol-level simulation (virtual positioners, NOT the firmware; bit-timed buses)"
         }
     );
+    if !a.from_datum {
+        let seed = a.previous_seed.unwrap_or(a.target_seed + 1000);
+        progress.bar.set_message("previous field: blind move");
+        let previous = targets::random_targets(&fp.layout, seed);
+        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)?;
+        println!(
+            "previous field (untimed): {} robots moved to random targets of seed {seed} in {:.2} s of motion, {} left out",
+            prev.moved,
+            prev.motion_s,
+            prev.failures.len()
+        );
+    }
     let report = reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress)?;
     progress.bar.finish_and_clear();
     let text = report.text();

@@ -17,6 +17,7 @@
 
 use tessera_geometry::{JointAngles, Layout, Point2};
 
+use super::part::Part;
 use super::ramp::{Staircase, push_ramp};
 use tessera_planner::{
     AxisLimits, AxisTrajectory, Finding, MotionLimits, Obstacle, Plan, RobotTrajectory,
@@ -280,15 +281,25 @@ pub fn correction_plan(
         overshoot_deg: 0.0,
         ..*cfg
     };
+    // The whole plan is checked once; after that only the robots a round changed, with
+    // their neighbours ([`Part`]).
+    let nb = layout.neighbours();
+    let mut changed: Option<Vec<usize>> = None;
     for _ in 0..6 {
-        let report = verify(layout, &plan, current, disabled, &vcfg);
-        let found = new_findings(&report, layout, &plan, current);
-        if found.is_empty() {
-            break;
-        }
-        let mut involved: Vec<usize> = found.iter().flat_map(Finding::robots).collect();
-        involved.sort_unstable();
-        involved.dedup();
+        let involved: Vec<usize> = match &changed {
+            None => {
+                let report = verify(layout, &plan, current, disabled, &vcfg);
+                let mut v: Vec<usize> = new_findings(&report, layout, &plan, current)
+                    .iter()
+                    .flat_map(Finding::robots)
+                    .collect();
+                v.sort_unstable();
+                v.dedup();
+                v
+            }
+            Some(ch) => Part::around(layout, &nb, ch).flagged(&plan, current, disabled, &vcfg),
+        };
+        let mut now: Vec<usize> = Vec::new();
         for r in involved {
             let Some(&(_, to)) = moves.iter().find(|m| m.0 == r) else {
                 continue;
@@ -308,6 +319,7 @@ pub fn correction_plan(
                 // The overshoot swept into a neighbour (targets may be 10 um apart): move
                 // straight instead, accepting the backlash of a reversed approach.
                 direct.push(r);
+                now.push(r);
                 let (alpha, da) = axis_move(
                     c.alpha_deg,
                     to.alpha_deg,
@@ -332,10 +344,15 @@ pub fn correction_plan(
                 *d = [da, db];
             } else {
                 held.push(r);
+                now.push(r);
                 *t = RobotTrajectory::hold(r, *c);
                 *d = *old;
             }
         }
+        if now.is_empty() {
+            break;
+        }
+        changed = Some(now);
     }
     last_dir.copy_from_slice(&dirs);
     (plan.quantize(&grid), held)

@@ -27,6 +27,7 @@ mod execute;
 pub mod field;
 mod moves;
 mod observe;
+pub mod part;
 pub mod ramp;
 pub mod report;
 pub mod targets;
@@ -342,6 +343,57 @@ fn fvc_s(cfg: &ReconfigConfig, k: usize, readback_s: f64) -> f64 {
         cfg.exposures
     };
     cfg.fvc_time_s * exposures.max(1) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
+}
+
+/// One planned move of the whole plane to `targets`, without camera or corrections: how a
+/// benchmark puts the plane in the previous field's configuration before a timed
+/// reconfiguration (operations start from the last field, not from the datum pose).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlindMove {
+    /// Robots that moved.
+    pub moved: usize,
+    /// Motion bus time, s (longest segment).
+    pub motion_s: f64,
+    /// Robots left out, with the reason.
+    pub failures: Vec<Failure>,
+}
+
+/// Plans and executes one move of `fp` to `targets` (see [`BlindMove`]).
+pub fn blind_move(
+    fp: &mut FocalPlane,
+    targets: &[Option<Point2>],
+    cfg: &ReconfigConfig,
+) -> Result<BlindMove, ReconfigError> {
+    let n = fp.layout.robots.len();
+    if targets.len() != n {
+        return Err(ReconfigError::TargetCount(targets.len(), n));
+    }
+    let mut lp = Loop {
+        fp,
+        cfg,
+        failures: BTreeMap::new(),
+        current: vec![JointAngles::default(); n],
+        last_dir: vec![[0.0; 2]; n],
+    };
+    lp.read_state();
+    let joint_targets = lp.solve_targets(targets);
+    let disabled = lp.disabled();
+    let req = PlanRequest {
+        current: lp.current.clone(),
+        targets: joint_targets
+            .iter()
+            .enumerate()
+            .map(|(i, t)| if disabled[i] { None } else { *t })
+            .collect(),
+        disabled,
+    };
+    let out = plan(&lp.fp.layout, &req, &cfg.planner)?;
+    let (_, m) = lp.execute(&out.plan, 0, &mut Quiet, 0);
+    Ok(BlindMove {
+        moved: out.plan.trajectories.iter().filter(|t| moves(t)).count(),
+        motion_s: m.motion_s,
+        failures: lp.failures.into_values().collect(),
+    })
 }
 
 /// Emergency stop of the whole focal plane (for a Ctrl-C during a reconfiguration).

@@ -3,11 +3,12 @@
 //! end as planned moves).
 
 use tessera_geometry::{JointAngles, Layout, Point2};
-use tessera_planner::{Finding, Plan, VerifyConfig, verify};
+use tessera_planner::{Plan, VerifyConfig};
 
 use super::estimate::Estimator;
 use super::execute::Loop;
 use super::observe::Observation;
+use super::part::Part;
 use super::{correct, wrap};
 
 impl Loop<'_> {
@@ -175,10 +176,17 @@ impl Loop<'_> {
         // shift whole robots and can show contacts the real arms do not have, which the
         // planner refuses to start from); the learned model if the nominal one has a contact.
         let nominal = &self.fp.layout;
-        let wrap = wrap::wrap_plan(nominal, &self.current, &wraps, &disabled, &self.cfg.planner)
-            .or_else(|_| {
-                wrap::wrap_plan(model, &self.current, &wraps, &disabled, &self.cfg.planner)
-            });
+        let wrap =
+            wrap::wrap_plan_around(nominal, &self.current, &wraps, &disabled, &self.cfg.planner)
+                .or_else(|_| {
+                    wrap::wrap_plan_around(
+                        model,
+                        &self.current,
+                        &wraps,
+                        &disabled,
+                        &self.cfg.planner,
+                    )
+                });
         let (wplan, blocked) = match wrap {
             Ok(x) => x,
             Err(e) => {
@@ -209,9 +217,12 @@ impl Loop<'_> {
                 break;
             }
             let merged = wrap::merge_wraps(&plan, &wplan, &ok);
-            let report = verify(model, &merged, &self.current, &disabled, &vcfg);
-            let found = correct::new_findings(&report, model, &merged, &self.current);
-            let involved: Vec<usize> = found.iter().flat_map(Finding::robots).collect();
+            let involved = Part::around(model, &model.neighbours(), &ok).flagged(
+                &merged,
+                &self.current,
+                &disabled,
+                &vcfg,
+            );
             if !ok.iter().any(|r| involved.contains(r)) {
                 plan = merged;
                 plan_has_wraps = true;
@@ -255,9 +266,8 @@ impl Loop<'_> {
             return (plan, 0, rest);
         }
         let vcfg = VerifyConfig::default();
-        let report = verify(model, &merged, &self.current, disabled, &vcfg);
-        let found = correct::new_findings(&report, model, &merged, &self.current);
-        let involved: Vec<usize> = found.iter().flat_map(Finding::robots).collect();
+        let involved =
+            Part::around(model, &nb, &direct).flagged(&merged, &self.current, disabled, &vcfg);
         if involved.iter().any(|r| !direct.contains(r)) {
             // A finding between robots that do not wrap: not this step's doing, but the
             // merged plan is not the verified small plan any more; keep that one.

@@ -14,10 +14,11 @@ use tessera_geometry::{Disk, JointAngles, Layout, Neighbours, Point2};
 use tessera_planner::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireGrid};
 
 use super::correct::{CorrectionConfig, axis_move};
+use super::part::Part;
 
 /// Clearance kept beyond the exact shapes by [`direct_wrap`], mm: the neighbours' own small
 /// corrections in the same iteration (microns) and the verifier's exactness.
-pub const DIRECT_WRAP_MARGIN_MM: f64 = 0.02;
+pub const DIRECT_WRAP_MARGIN_MM: f64 = 0.008;
 
 /// Beta step of the search for the shallowest fold, deg.
 const FOLD_SEARCH_STEP_DEG: f64 = 1.0;
@@ -158,6 +159,42 @@ pub fn clamped_at_range_end(layout: &Layout, from: JointAngles, to: JointAngles)
         (from.alpha_deg + d).clamp(r.alpha_min_deg, r.alpha_max_deg),
         to.beta_deg,
     )
+}
+
+/// [`wrap_plan`] on the part of the plane around the wraps ([`Part`]): the planner's cost is
+/// the few wrapping robots' and their neighbours', not the plane's. Same result shape: a plan
+/// for every robot of the plane (the others hold) and the robots it could not bring round.
+pub fn wrap_plan_around(
+    layout: &Layout,
+    current: &[JointAngles],
+    wraps: &[(usize, JointAngles)],
+    disabled: &[bool],
+    cfg: &tessera_planner::PlannerConfig,
+) -> Result<(Plan, Vec<(usize, String)>), tessera_planner::PlanError> {
+    let robots: Vec<usize> = wraps.iter().map(|w| w.0).collect();
+    let part = Part::around(layout, &layout.neighbours(), &robots);
+    let local = |r: usize| part.robots.binary_search(&r).ok();
+    let local_wraps: Vec<(usize, JointAngles)> = wraps
+        .iter()
+        .filter_map(|&(r, to)| local(r).map(|i| (i, to)))
+        .collect();
+    let (p, blocked) = wrap_plan(
+        &part.layout,
+        &part.pick(current),
+        &local_wraps,
+        &part.pick(disabled),
+        cfg,
+    )?;
+    let mut plan = Plan::hold(current).quantize(&WireGrid::default());
+    for (i, t) in p.trajectories.into_iter().enumerate() {
+        let r = part.robots[i];
+        plan.trajectories[r] = RobotTrajectory { robot: r, ..t };
+    }
+    let blocked = blocked
+        .into_iter()
+        .map(|(i, why)| (part.robots[i], why))
+        .collect();
+    Ok((plan, blocked))
 }
 
 /// Plans the wraps `(robot, to)` with the planner (collision-free, like a blind move) while
