@@ -107,8 +107,8 @@ impl Layout {
     fn n(&self) -> usize {
         3 * self.n_sources + usize::from(self.fit_sigma) + 1
     }
-    fn unpack(&self, p: &Params, v: &[f64]) -> Params {
-        let mut out = p.clone();
+    /// Sets `out` (shaped like the fit's parameters) from the vector `v`.
+    fn unpack_into(&self, v: &[f64], out: &mut Params) {
         for (k, s) in out.sources.iter_mut().enumerate() {
             *s = [v[3 * k], v[3 * k + 1], v[3 * k + 2]];
         }
@@ -118,15 +118,18 @@ impl Layout {
             i += 1;
         }
         out.background = v[i];
-        out
     }
-    fn pack(&self, p: &Params) -> Vec<f64> {
-        let mut v: Vec<f64> = p.sources.iter().flat_map(|s| s.iter().copied()).collect();
-        if self.fit_sigma {
-            v.push(p.sigma);
+    /// Writes `p` as a vector into `v` (length `n()`).
+    fn pack_into(&self, p: &Params, v: &mut [f64]) {
+        for (k, s) in p.sources.iter().enumerate() {
+            v[3 * k..3 * k + 3].copy_from_slice(s);
         }
-        v.push(p.background);
-        v
+        let mut i = 3 * self.n_sources;
+        if self.fit_sigma {
+            v[i] = p.sigma;
+            i += 1;
+        }
+        v[i] = p.background;
     }
 }
 
@@ -344,6 +347,9 @@ pub(crate) fn fit(
     // comparable); the second pass starts at the first's solution. This is iteratively
     // reweighted least squares, whose fixed point is the Poisson maximum-likelihood estimate.
     let mut p = init.clone();
+    // Buffers reused by every iteration: the candidate parameters and their vector forms.
+    let mut candidate = init.clone();
+    let mut current = vec![0.0; n];
     let mut ws = Workspace::new(n);
     let mut trial = Workspace::new(n);
     let mut m = vec![0.0; n * n];
@@ -376,10 +382,11 @@ pub(crate) fn fit(
                 }
                 continue;
             }
-            for ((x, v), d) in next.iter_mut().zip(layout.pack(&p)).zip(&step) {
+            layout.pack_into(&p, &mut current);
+            for ((x, v), d) in next.iter_mut().zip(&current).zip(&step) {
                 *x = v + d;
             }
-            let candidate = layout.unpack(&p, &next);
+            layout.unpack_into(&next, &mut candidate);
             if candidate.sigma <= 0.05 || !candidate.sigma.is_finite() {
                 lambda *= 10.0;
                 continue;
@@ -392,7 +399,7 @@ pub(crate) fn fit(
                 .fold(0.0, f64::max);
             let trial_chi2 = normal_equations(stamp, &layout, &candidate, noise, &mut trial, true);
             if trial_chi2.is_finite() && trial_chi2 <= chi2 {
-                p = candidate;
+                std::mem::swap(&mut p, &mut candidate);
                 chi2 = trial_chi2;
                 std::mem::swap(&mut ws, &mut trial);
                 lambda = (lambda * 0.1).max(1e-9);
