@@ -142,7 +142,7 @@ pub struct Spot {
     pub background_e: f64,
     /// Reduced chi-square of the (group) fit.
     pub chi2_per_dof: f64,
-    /// Levenberg-Marquardt iterations of its fit (0 if not fitted).
+    /// Levenberg-Marquardt iterations of its fit that evaluated the model (0 if not fitted).
     pub fit_iterations: usize,
     /// Number of spots fitted together with this one (1 if isolated).
     pub group_size: usize,

@@ -369,13 +369,13 @@ pub(crate) fn fit(
         let mut lambda = 1e-3;
         converged = false;
         while iterations < max_iterations {
-            iterations += 1;
             m.copy_from_slice(&ws.a);
             for d in 0..n {
                 m[d * n + d] += lambda * ws.a[d * n + d].max(1e-300);
             }
             step.copy_from_slice(&ws.g);
             if linalg::solve_spd(&mut m, n, &mut step).is_none() {
+                iterations += 1;
                 lambda *= 10.0;
                 if lambda > 1e12 {
                     break;
@@ -388,6 +388,7 @@ pub(crate) fn fit(
             }
             layout.unpack_into(&next, &mut candidate);
             if candidate.sigma <= 0.05 || !candidate.sigma.is_finite() {
+                iterations += 1;
                 lambda *= 10.0;
                 continue;
             }
@@ -397,14 +398,26 @@ pub(crate) fn fit(
                 .zip(&p.sources)
                 .map(|(c, o)| (c[0] - o[0]).abs().max((c[1] - o[1]).abs()))
                 .fold(0.0, f64::max);
+            // A step below the tolerance changes nothing measurable (1e-4 px = 0.02 um at the
+            // default scale, against ~1-3 um of noise). Undamped (the Gauss-Newton step, the
+            // point is at the minimum), take it without evaluating the model there: the normal
+            // equations in `ws` (for the covariance and chi2) stay those of the point one
+            // sub-tolerance step before, which differ by a relative ~1e-4. Damped, it is
+            // evaluated, and accepted it ends the pass (a heavily damped step is short because
+            // of the damping, not because the fit is done).
+            let undamped = lambda <= 1e-3;
+            if max_move < tol && undamped {
+                std::mem::swap(&mut p, &mut candidate);
+                converged = true;
+                break;
+            }
+            iterations += 1;
             let trial_chi2 = normal_equations(stamp, &layout, &candidate, noise, &mut trial, true);
             if trial_chi2.is_finite() && trial_chi2 <= chi2 {
                 std::mem::swap(&mut p, &mut candidate);
                 chi2 = trial_chi2;
                 std::mem::swap(&mut ws, &mut trial);
                 lambda = (lambda * 0.1).max(1e-9);
-                // An accepted step below the tolerance changes nothing measurable (1e-4 px
-                // = 0.02 um at the default scale, against ~3 um of noise).
                 if max_move < tol {
                     converged = true;
                     break;
@@ -420,8 +433,9 @@ pub(crate) fn fit(
     }
     // Fisher information at the solution (weights of the second pass's start, which the
     // solution differs from by less than the tolerance): `ws` holds the normal equations and
-    // `chi2` of the accepted parameters under those weights (recomputed at each pass's start,
-    // swapped in with every accepted step).
+    // `chi2` of the last evaluated accepted parameters under those weights (recomputed at each
+    // pass's start, swapped in with every accepted step), within one sub-tolerance step of
+    // the solution.
     let cov = linalg::invert_spd(&ws.a, n)?;
     let variances = (0..layout.n_sources)
         .map(|k| {
