@@ -106,15 +106,21 @@ pub(crate) fn invert_spd(a: &[f64], n: usize) -> Option<Vec<f64>> {
     Some(inv)
 }
 
-/// `x^T M x` for a row-major `n x n` matrix.
-pub(crate) fn quadratic_form(m: &[f64], n: usize, x: &[f64]) -> f64 {
-    let mut s = 0.0;
-    for i in 0..n {
-        let mut row = 0.0;
-        for j in 0..n {
-            row += m[i * n + j] * x[j];
+/// `[x' M x, y' M y]` for the columns of `v` (`v[i] = [x_i, y_i]`), in one pass over `M`
+/// (the transform's per-robot uncertainty: both axes share the coefficient covariance).
+pub(crate) fn quadratic_forms_2(m: &[f64], n: usize, v: &[[f64; 2]]) -> [f64; 2] {
+    let mut s = [0.0; 2];
+    for (i, vi) in v.iter().enumerate().take(n) {
+        let Some(row) = m.get(i * n..(i + 1) * n) else {
+            break;
+        };
+        let mut r = [0.0; 2];
+        for (mij, vj) in row.iter().zip(v) {
+            r[0] += mij * vj[0];
+            r[1] += mij * vj[1];
         }
-        s += x[i] * row;
+        s[0] += vi[0] * r[0];
+        s[1] += vi[1] * r[1];
     }
     s
 }
@@ -122,6 +128,14 @@ pub(crate) fn quadratic_form(m: &[f64], n: usize, x: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn both_quadratic_forms_in_one_pass() {
+        // M = [[2, 1], [1, 3]]: x = (1, 2) -> 2 + 4 + 12 = 18; y = (-1, 1) -> 2 - 2 + 3 = 3.
+        let m = [2.0, 1.0, 1.0, 3.0];
+        let v = [[1.0, -1.0], [2.0, 1.0]];
+        assert_eq!(quadratic_forms_2(&m, 2, &v), [18.0, 3.0]);
+    }
 
     #[test]
     fn solves_a_known_system() {

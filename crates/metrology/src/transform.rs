@@ -176,10 +176,7 @@ impl FvcTransform {
         let k = self.basis.len();
         let mut all = Vec::with_capacity(k);
         self.basis.terms_at(u, &mut all);
-        let bx: Vec<f64> = all.iter().map(|v| v[0]).collect();
-        let by: Vec<f64> = all.iter().map(|v| v[1]).collect();
-        let vx = linalg::quadratic_form(&self.covariance, k, &bx);
-        let vy = linalg::quadratic_form(&self.covariance, k, &by);
+        let [vx, vy] = linalg::quadratic_forms_2(&self.covariance, k, &all);
         (0.5 * (vx + vy)).max(0.0).sqrt()
     }
 
