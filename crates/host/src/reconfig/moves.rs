@@ -166,9 +166,12 @@ impl Loop<'_> {
         if wraps.is_empty() {
             return (plan, held, 0);
         }
-        // Each wrap first as the robot's own shallow-fold turn among still neighbours; those
-        // the verifier flags (or that no fold clears) go to the planner.
-        let (mut plan, direct, wraps) = self.direct_wraps(model, plan, &wraps, &disabled);
+        // Each wrap first as the robot's own shallow-fold turn with the fold overlapping the
+        // turn (~2.3 s), then half overlapping; those the verifier flags, or that no fold
+        // clears, go to the planner (~3.5 s); those it cannot bring round get a last try as
+        // fold, turn, unfold one after the other.
+        let (mut plan, direct, wraps) =
+            self.direct_wraps(model, plan, &wraps, &disabled, &[1.0, 0.5]);
         if wraps.is_empty() {
             return (plan, held, direct);
         }
@@ -189,24 +192,32 @@ impl Loop<'_> {
                 });
         let (wplan, blocked) = match wrap {
             Ok(x) => x,
-            Err(e) => {
-                for (r, _) in &wraps {
-                    self.fail(
-                        *r,
-                        "correct",
-                        format!("wrap across the alpha range end: {e}"),
-                    );
-                }
-                return (plan, held, 0);
-            }
+            Err(e) => (
+                Plan::hold(&self.current),
+                wraps
+                    .iter()
+                    .map(|w| (w.0, format!("wrap across the alpha range end: {e}")))
+                    .collect(),
+            ),
         };
+        let blocked_wraps: Vec<(usize, JointAngles)> = wraps
+            .iter()
+            .filter(|w| blocked.iter().any(|b| b.0 == w.0))
+            .copied()
+            .collect();
+        let (p, sequential, still) =
+            self.direct_wraps(model, plan, &blocked_wraps, &disabled, &[0.0]);
+        plan = p;
         for (r, why) in blocked {
-            self.fail(r, "correct", why);
+            if still.iter().any(|w| w.0 == r) {
+                self.fail(r, "correct", why);
+            }
         }
+        let direct = direct + sequential;
         let mut ok: Vec<usize> = wraps
             .iter()
             .map(|w| w.0)
-            .filter(|r| !self.failures.contains_key(r))
+            .filter(|r| !self.failures.contains_key(r) && !blocked_wraps.iter().any(|b| b.0 == *r))
             .collect();
         // The wraps were planned around still neighbours; with the small corrections in, the
         // verifier has the last word (a flagged wrap holds and is retried next iteration).
@@ -240,50 +251,63 @@ impl Loop<'_> {
         (plan, held, direct + wrapped)
     }
 
-    /// `plan` with the wraps that [`wrap::direct_wrap`] can make and the verifier passes;
-    /// returns it, their count, and the wraps left for the planner.
+    /// `plan` with the wraps that [`wrap::direct_wrap`] can make, with each of `overlaps` in
+    /// turn, and the verifier passes; returns it, their count, and the wraps left.
     fn direct_wraps(
         &self,
         model: &Layout,
         plan: Plan,
         wraps: &[(usize, JointAngles)],
         disabled: &[bool],
+        overlaps: &[f64],
     ) -> (Plan, usize, Vec<(usize, JointAngles)>) {
         let nb = model.neighbours();
-        let mut merged = plan.clone();
-        let mut direct = Vec::new();
-        let mut rest = Vec::new();
-        for &(r, to) in wraps {
-            match wrap::direct_wrap(model, &nb, &self.current, r, to, &self.cfg.correction) {
-                Some(t) => {
-                    merged.trajectories[r] = t;
-                    direct.push(r);
-                }
-                None => rest.push((r, to)),
-            }
-        }
-        if direct.is_empty() {
-            return (plan, 0, rest);
-        }
         let vcfg = VerifyConfig::default();
-        let involved =
-            Part::around(model, &nb, &direct).flagged(&merged, &self.current, disabled, &vcfg);
-        if involved.iter().any(|r| !direct.contains(r)) {
-            // A finding between robots that do not wrap: not this step's doing, but the
-            // merged plan is not the verified small plan any more; keep that one.
-            rest.extend(wraps.iter().filter(|w| direct.contains(&w.0)));
-            return (plan, 0, rest);
-        }
+        let mut merged = plan.clone();
+        let mut todo = wraps.to_vec();
         let mut kept = 0;
-        for &(r, to) in wraps.iter().filter(|w| direct.contains(&w.0)) {
-            if involved.contains(&r) {
-                merged.trajectories[r] = plan.trajectories[r].clone();
-                rest.push((r, to));
+        for &overlap in overlaps {
+            let mut tried = Vec::new();
+            let mut rest = Vec::new();
+            for &(r, to) in &todo {
+                match wrap::direct_wrap(
+                    model,
+                    &nb,
+                    &self.current,
+                    r,
+                    to,
+                    &self.cfg.correction,
+                    overlap,
+                ) {
+                    Some(t) => {
+                        merged.trajectories[r] = t;
+                        tried.push(r);
+                    }
+                    None => rest.push((r, to)),
+                }
+            }
+            let flagged = if tried.is_empty() {
+                Vec::new()
             } else {
-                kept += 1;
+                Part::around(model, &nb, &tried).flagged(&merged, &self.current, disabled, &vcfg)
+            };
+            // A finding names both robots of a contact; the part holds the tried wraps and their
+            // neighbours, whose own pairs the small plan's verification already cleared, so
+            // every finding has a tried wrap in it. Those wraps go back to holding.
+            for &(r, to) in todo.iter().filter(|w| tried.contains(&w.0)) {
+                if flagged.contains(&r) {
+                    merged.trajectories[r] = plan.trajectories[r].clone();
+                    rest.push((r, to));
+                } else {
+                    kept += 1;
+                }
+            }
+            todo = rest;
+            if todo.is_empty() {
+                break;
             }
         }
-        (merged, kept, rest)
+        (merged, kept, todo)
     }
 
     /// Robots that failed since `before` no longer follow their commands: the estimator

@@ -95,8 +95,11 @@ fn append_shifted(points: &mut Vec<Waypoint>, axis: &AxisTrajectory, t0: f64, gr
 
 /// Robot `r`'s wrap from `from` to `to` as its own move among still neighbours: fold to the
 /// shallowest clear beta ([`shallowest_fold`]), turn alpha, unfold; each phase ramped inside
-/// `cfg.limits` with the corrections' slow final approach. `None` when even the full fold is
-/// not clear (then [`wrap_plan`]).
+/// `cfg.limits` with the corrections' slow final approach. `overlap` (0-1) is the fraction
+/// of the fold that runs during the start of the turn, and of the unfold during its end
+/// (often clear: the obstacles are rarely right beside the arm's start, which is also its
+/// end one turn later); 0 is one after the other. `None` when even the full fold is not clear (then [`wrap_plan`]).
+/// Either way only the verifier says the move is safe.
 pub fn direct_wrap(
     layout: &Layout,
     nb: &Neighbours,
@@ -104,6 +107,7 @@ pub fn direct_wrap(
     r: usize,
     to: JointAngles,
     cfg: &CorrectionConfig,
+    overlap: f64,
 ) -> Option<RobotTrajectory> {
     let from = *current.get(r)?;
     let fold = shallowest_fold(
@@ -130,13 +134,17 @@ pub fn direct_wrap(
     );
     let (fold_out, _) = axis_move(fold, to.beta_deg, 0.0, &straight, &cfg.limits.beta, &grid);
     let end = |a: &AxisTrajectory| a.waypoints.last().map_or(0.0, |w| w.time_s);
-    let (t1, t2) = (end(&fold_in), end(&fold_in) + end(&turn));
+    let (t_in, t_turn, t_out) = (end(&fold_in), end(&turn), end(&fold_out));
+    // When the turn starts, and when the unfold starts.
+    let f = overlap.clamp(0.0, 1.0);
+    let turn_at = grid.round_time(t_in * (1.0 - f));
+    let out_at = grid.round_time((turn_at + t_turn - t_out * f).max(t_in));
     let mut beta = fold_in.waypoints.clone();
-    hold_until(&mut beta, fold, t2, &grid);
-    append_shifted(&mut beta, &fold_out, t2, &grid);
+    hold_until(&mut beta, fold, out_at, &grid);
+    append_shifted(&mut beta, &fold_out, out_at, &grid);
     let mut alpha = Vec::new();
-    hold_until(&mut alpha, from.alpha_deg, t1, &grid);
-    append_shifted(&mut alpha, &turn, t1, &grid);
+    hold_until(&mut alpha, from.alpha_deg, turn_at, &grid);
+    append_shifted(&mut alpha, &turn, turn_at, &grid);
     Some(RobotTrajectory {
         robot: r,
         alpha: AxisTrajectory {
@@ -327,7 +335,7 @@ mod tests {
         let nb = l.neighbours();
         let fold = shallowest_fold(&l, &nb, &cur, r, 62.0, DIRECT_WRAP_MARGIN_MM).unwrap();
         assert_eq!(fold, 62.0);
-        let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default()).unwrap();
+        let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default(), 0.0).unwrap();
         let mut plan = Plan::hold(&cur).quantize(&WireGrid::default());
         let end = t.alpha.waypoints.last().unwrap().time_s;
         assert!(end < 2.6, "a bare turn: {end} s");
@@ -357,13 +365,15 @@ mod tests {
             let nb = l.neighbours();
             let Some(fold) = shallowest_fold(&l, &nb, &cur, r, 62.0, DIRECT_WRAP_MARGIN_MM) else {
                 // No clear turn at any fold: the planner's job.
-                assert!(direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default()).is_none());
+                assert!(
+                    direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default(), 0.0).is_none()
+                );
                 continue;
             };
             if fold > 62.0 {
                 deeper += 1;
             }
-            let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default()).unwrap();
+            let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default(), 0.0).unwrap();
             let mut plan = Plan::hold(&cur).quantize(&WireGrid::default());
             plan.trajectories[r] = t;
             let rep = verify(
