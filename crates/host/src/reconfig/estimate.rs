@@ -41,7 +41,7 @@ mod track;
 use normal::{Member, NormalEquations};
 use track::{chi2, conditional_offset, precision};
 
-use super::field::{FieldBasis, FieldShape, Tap, field_at_taps};
+use super::field::{FieldBasis, FieldShape, Run, Tap, field_at_runs, runs};
 
 /// Estimator settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -137,6 +137,8 @@ struct Obs {
     model: [f64; 2],
     /// Range of its taps in [`Estimator::taps`].
     taps: std::ops::Range<usize>,
+    /// Range of its runs in [`Estimator::runs`].
+    runs: std::ops::Range<usize>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -155,6 +157,7 @@ struct FidObs {
     y: [f64; 2],
     sigma2: f64,
     taps: std::ops::Range<usize>,
+    runs: std::ops::Range<usize>,
     outlier: bool,
 }
 
@@ -199,6 +202,8 @@ pub struct Estimator {
     warm: Vec<f64>,
     /// The basis taps of every sighting, one arena (each sighting keeps its range).
     taps: Vec<Tap>,
+    /// The runs of consecutive weights of those taps, one arena.
+    runs: Vec<Run>,
 }
 
 impl Estimator {
@@ -224,6 +229,7 @@ impl Estimator {
             blind_var: None,
             warm: Vec::new(),
             taps: Vec::new(),
+            runs: Vec::new(),
         }
     }
 
@@ -254,7 +260,7 @@ impl Estimator {
                 continue;
             }
             let moves = t.moves;
-            let taps = self.add_taps(s.measured_mm);
+            let (taps, runs) = self.add_taps(s.measured_mm);
             let obs = Obs {
                 exposure: k,
                 moves,
@@ -265,6 +271,7 @@ impl Estimator {
                 sigma2: s.sigma_mm.max(1e-5).powi(2),
                 model: s.model_mm,
                 taps,
+                runs,
             };
             if let Some(t) = self.tracks.get_mut(s.robot) {
                 t.obs.push(obs);
@@ -272,12 +279,13 @@ impl Estimator {
         }
         for f in fiducials {
             if f.residual_mm.iter().chain(&f.at_mm).all(|v| v.is_finite()) {
-                let taps = self.add_taps(f.at_mm);
+                let (taps, runs) = self.add_taps(f.at_mm);
                 self.fiducials.push(FidObs {
                     exposure: k,
                     y: f.residual_mm,
                     sigma2: f.sigma_mm.max(1e-5).powi(2),
                     taps,
+                    runs,
                     outlier: false,
                 });
             }
@@ -285,13 +293,14 @@ impl Estimator {
         k
     }
 
-    /// Appends the basis taps at `p` to the arena; returns their range.
-    fn add_taps(&mut self, p: [f64; 2]) -> std::ops::Range<usize> {
-        let start = self.taps.len();
+    /// Appends the basis taps at `p` and their runs to the arenas; returns their ranges.
+    fn add_taps(&mut self, p: [f64; 2]) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let (start, run_start) = (self.taps.len(), self.runs.len());
         if let Some(b) = &self.basis {
             b.taps(p, &mut self.taps);
+            runs(&self.taps[start..], start, &mut self.runs);
         }
-        start..self.taps.len()
+        (start..self.taps.len(), run_start..self.runs.len())
     }
 
     /// Robot `robot` was commanded a correction move of `length_mm` at the fibre after the
@@ -391,7 +400,7 @@ impl Estimator {
                 let z = self.residuals(t, &weights);
                 let last = t.obs.last()?;
                 if last.exposure + 1 == self.exposures && !weights.is_empty() {
-                    let f = self.field_at(&last.taps, last.exposure, &weights);
+                    let f = self.field_at(&last.runs, last.exposure, &weights);
                     field2.0 += 0.5 * (f[0] * f[0] + f[1] * f[1]);
                     field2.1 += 1;
                 }
@@ -435,6 +444,7 @@ impl Estimator {
         let prior = 1.0 / basis.weight_variance.max(1e-300);
         let mut system = NormalEquations::new(
             &self.taps,
+            &self.runs,
             basis.y_shift(),
             j,
             self.exposures,
@@ -447,6 +457,7 @@ impl Estimator {
             members.push(Member {
                 exposure: f.exposure,
                 taps: f.taps.clone(),
+                runs: f.runs.clone(),
                 y: f.y,
             });
             system.add_group(&members, &[1.0 / f.sigma2]);
@@ -459,6 +470,7 @@ impl Estimator {
             members.extend(t.obs.iter().map(|o| Member {
                 exposure: o.exposure,
                 taps: o.taps.clone(),
+                runs: o.runs.clone(),
                 y: o.y,
             }));
             system.add_group(&members, q);
@@ -498,7 +510,7 @@ impl Estimator {
                 .fiducials
                 .iter()
                 .map(|f| {
-                    let v = self.field_at(&f.taps, f.exposure, w);
+                    let v = self.field_at(&f.runs, f.exposure, w);
                     let r2 = ((f.y[0] - v[0]).powi(2) + (f.y[1] - v[1]).powi(2)) / f.sigma2;
                     r2 > 2.0 * lim2
                 })
@@ -511,13 +523,13 @@ impl Estimator {
         count
     }
 
-    /// The fitted turbulence of `exposure` at a sighting with taps `taps`.
-    fn field_at(&self, taps: &std::ops::Range<usize>, exposure: usize, w: &[f64]) -> [f64; 2] {
+    /// The fitted turbulence of `exposure` at a sighting with runs `runs`.
+    fn field_at(&self, runs: &std::ops::Range<usize>, exposure: usize, w: &[f64]) -> [f64; 2] {
         let Some(b) = &self.basis else {
             return [0.0; 2];
         };
-        let taps = self.taps.get(taps.clone()).unwrap_or(&[]);
-        field_at_taps(taps, w, exposure * b.len(), b.y_shift())
+        let runs = self.runs.get(runs.clone()).unwrap_or(&[]);
+        field_at_runs(runs, &self.taps, w, exposure * b.len(), b.y_shift())
     }
 
     /// The track's residuals after the fitted turbulence.
@@ -528,7 +540,7 @@ impl Estimator {
                 if w.is_empty() {
                     o.y
                 } else {
-                    let f = self.field_at(&o.taps, o.exposure, w);
+                    let f = self.field_at(&o.runs, o.exposure, w);
                     [o.y[0] - f[0], o.y[1] - f[1]]
                 }
             })

@@ -193,11 +193,122 @@ pub struct Tap {
     pub y: f32,
 }
 
+/// Taps on consecutive weights: the `len` taps from `tap` in a tap arena act on the weights
+/// `index..index + len` (a row of the bump grid; a point's ~28 taps are ~7 such runs). The
+/// solver walks runs so that its weight accesses are contiguous.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Run {
+    /// First tap, in the tap arena.
+    pub tap: u32,
+    /// Weight index of the first tap's x component.
+    pub index: u32,
+    /// Taps in the run.
+    pub len: u32,
+}
+
+/// Appends to `out` the runs of `taps` (sorted by index, as [`FieldBasis::taps`] gives them),
+/// whose first tap sits at `tap_base` in its arena; returns how many.
+pub fn runs(taps: &[Tap], tap_base: usize, out: &mut Vec<Run>) -> usize {
+    let before = out.len();
+    for (k, t) in taps.iter().enumerate() {
+        let started = out.len() > before;
+        match out.last_mut() {
+            Some(r) if started && r.index + r.len == t.index => r.len += 1,
+            _ => out.push(Run {
+                tap: (tap_base + k) as u32,
+                index: t.index,
+                len: 1,
+            }),
+        }
+    }
+    out.len() - before
+}
+
+/// [`field_at_taps`] over runs of the tap arena `taps`.
+#[inline]
+pub fn field_at_runs(
+    runs: &[Run],
+    taps: &[Tap],
+    w: &[f64],
+    offset: usize,
+    y_shift: u32,
+) -> [f64; 2] {
+    let mut f = [0.0; 2];
+    for r in runs {
+        let (i, n) = (offset + r.index as usize, r.len as usize);
+        let Some(t) = taps.get(r.tap as usize..r.tap as usize + n) else {
+            continue;
+        };
+        let (Some(wx), Some(wy)) = (
+            w.get(i..i + n),
+            w.get(i + y_shift as usize..i + y_shift as usize + n),
+        ) else {
+            continue;
+        };
+        for ((t, a), b) in t.iter().zip(wx).zip(wy) {
+            f[0] += f64::from(t.x) * a;
+            f[1] += f64::from(t.y) * b;
+        }
+    }
+    f
+}
+
+/// [`scatter_taps`] over runs of the tap arena `taps`.
+#[inline]
+pub fn scatter_runs(
+    runs: &[Run],
+    taps: &[Tap],
+    out: &mut [f64],
+    offset: usize,
+    y_shift: u32,
+    u: [f64; 2],
+) {
+    for r in runs {
+        let (i, n) = (offset + r.index as usize, r.len as usize);
+        let Some(t) = taps.get(r.tap as usize..r.tap as usize + n) else {
+            continue;
+        };
+        if y_shift == 0 {
+            if let Some(o) = out.get_mut(i..i + n) {
+                for (t, o) in t.iter().zip(o) {
+                    *o += f64::from(t.x) * u[0] + f64::from(t.y) * u[1];
+                }
+            }
+            continue;
+        }
+        if let Some(o) = out.get_mut(i..i + n) {
+            for (t, o) in t.iter().zip(o) {
+                *o += f64::from(t.x) * u[0];
+            }
+        }
+        let iy = i + y_shift as usize;
+        if let Some(o) = out.get_mut(iy..iy + n) {
+            for (t, o) in t.iter().zip(o) {
+                *o += f64::from(t.y) * u[1];
+            }
+        }
+    }
+}
+
 /// Both components `(taps . w[offset..], taps . w[offset + y_shift..])` of a field at a point.
+#[inline]
 pub fn field_at_taps(taps: &[Tap], w: &[f64], offset: usize, y_shift: u32) -> [f64; 2] {
     let mut f = [0.0; 2];
+    let Some(w) = w.get(offset..) else {
+        return f;
+    };
+    if y_shift == 0 {
+        // Curl-free: both components read the same weight.
+        for t in taps {
+            if let Some(v) = w.get(t.index as usize) {
+                f[0] += f64::from(t.x) * v;
+                f[1] += f64::from(t.y) * v;
+            }
+        }
+        return f;
+    }
     for t in taps {
-        let i = offset + t.index as usize;
+        let i = t.index as usize;
         if let (Some(a), Some(b)) = (w.get(i), w.get(i + y_shift as usize)) {
             f[0] += f64::from(t.x) * a;
             f[1] += f64::from(t.y) * b;
@@ -207,9 +318,21 @@ pub fn field_at_taps(taps: &[Tap], w: &[f64], offset: usize, y_shift: u32) -> [f
 }
 
 /// `out[offset..] += u[0] * taps.x` and `out[offset + y_shift..] += u[1] * taps.y`.
+#[inline]
 pub fn scatter_taps(taps: &[Tap], out: &mut [f64], offset: usize, y_shift: u32, u: [f64; 2]) {
+    let Some(out) = out.get_mut(offset..) else {
+        return;
+    };
+    if y_shift == 0 {
+        for t in taps {
+            if let Some(o) = out.get_mut(t.index as usize) {
+                *o += f64::from(t.x) * u[0] + f64::from(t.y) * u[1];
+            }
+        }
+        return;
+    }
     for t in taps {
-        let i = offset + t.index as usize;
+        let i = t.index as usize;
         if let Some(o) = out.get_mut(i) {
             *o += f64::from(t.x) * u[0];
         }

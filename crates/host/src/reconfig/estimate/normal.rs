@@ -11,7 +11,9 @@
 
 use std::ops::Range;
 
-use crate::reconfig::field::{Tap, conjugate_gradients, field_at_taps, scatter_taps};
+use crate::reconfig::field::{
+    Run, Tap, conjugate_gradients, field_at_runs, scatter_runs, scatter_taps,
+};
 
 /// One sighting in the system: its exposure's weight offset and its taps.
 #[derive(Debug, Clone, Copy)]
@@ -20,6 +22,7 @@ struct Term {
     exposure: usize,
     start: usize,
     len: usize,
+    runs: [u32; 2],
 }
 
 /// One group of sightings sharing a precision block.
@@ -33,6 +36,7 @@ struct Group {
 /// The system of one solve.
 pub(super) struct NormalEquations<'a> {
     taps: &'a [Tap],
+    runs: &'a [Run],
     y_shift: u32,
     /// Weights per exposure.
     j: usize,
@@ -50,6 +54,7 @@ pub(super) struct NormalEquations<'a> {
 pub(super) struct Member {
     pub(super) exposure: usize,
     pub(super) taps: Range<usize>,
+    pub(super) runs: Range<usize>,
     pub(super) y: [f64; 2],
 }
 
@@ -58,6 +63,7 @@ impl<'a> NormalEquations<'a> {
     /// `prior` per weight, applied with `threads` threads.
     pub(super) fn new(
         taps: &'a [Tap],
+        runs: &'a [Run],
         y_shift: u32,
         j: usize,
         exposures: usize,
@@ -66,6 +72,7 @@ impl<'a> NormalEquations<'a> {
     ) -> Self {
         Self {
             taps,
+            runs,
             y_shift,
             j,
             exposures,
@@ -91,6 +98,7 @@ impl<'a> NormalEquations<'a> {
                 exposure: s.exposure,
                 start: s.taps.start,
                 len: s.taps.len(),
+                runs: [s.runs.start as u32, s.runs.end as u32],
             });
         }
         self.groups.push(Group {
@@ -120,6 +128,12 @@ impl<'a> NormalEquations<'a> {
         self.taps.get(t.start..t.start + t.len).unwrap_or(&[])
     }
 
+    fn runs_of(&self, t: &Term) -> &[Run] {
+        self.runs
+            .get(t.runs[0] as usize..t.runs[1] as usize)
+            .unwrap_or(&[])
+    }
+
     /// `out += sum over groups[range] of R' Q R x`.
     fn apply_groups(&self, range: Range<usize>, x: &[f64], out: &mut [f64], z: &mut Vec<[f64; 2]>) {
         for g in &self.groups[range] {
@@ -129,7 +143,7 @@ impl<'a> NormalEquations<'a> {
             z.extend(
                 terms
                     .iter()
-                    .map(|t| field_at_taps(self.taps_of(t), x, t.offset, self.y_shift)),
+                    .map(|t| field_at_runs(self.runs_of(t), self.taps, x, t.offset, self.y_shift)),
             );
             for (o, t) in terms.iter().enumerate() {
                 let row = &q[o * g.m..(o + 1) * g.m];
@@ -138,7 +152,7 @@ impl<'a> NormalEquations<'a> {
                     u[0] += qp * zp[0];
                     u[1] += qp * zp[1];
                 }
-                scatter_taps(self.taps_of(t), out, t.offset, self.y_shift, u);
+                scatter_runs(self.runs_of(t), self.taps, out, t.offset, self.y_shift, u);
             }
         }
     }
