@@ -57,6 +57,7 @@ impl Loop<'_> {
         let request = MeasureRequest::from_layout(layout, Some(&expected), Some(&self.current))?;
         let exposures = self.cfg.exposures.max(1);
         let mut camera_s = 0.0;
+        let mut measure_s = 0.0;
         let mut seen = vec![false; n];
         let mut raw: Vec<Option<Point2>> = vec![None; n];
         for x in 0..exposures {
@@ -66,6 +67,7 @@ impl Loop<'_> {
             camera_s += t_cam.elapsed().as_secs_f64();
             progress.phase(k, "measure");
             let m = measure(&image, fvc.model(), &request, &self.cfg.measure)?;
+            measure_s += m.timings.total_s;
             let (robots, fids) = self.sightings(&m, fvc.model().optics.pixel_scale_mm);
             for s in &robots {
                 seen[s.robot] = true;
@@ -79,8 +81,20 @@ impl Loop<'_> {
                 est.exclude(r);
             }
         }
+        let t_solve = Instant::now();
         let fit = est.solve();
+        let solve_s = t_solve.elapsed().as_secs_f64();
+        tracing::debug!(
+            iteration = k,
+            measure_s,
+            solve_s,
+            solver_iterations = fit.iterations,
+            "observe: metrology and estimate (host CPU, wall)"
+        );
+        // The simulation's truth is the camera's (a simulation's) time, not the host's.
+        let t_truth = Instant::now();
         let truth = fvc.truth();
+        camera_s += t_truth.elapsed().as_secs_f64();
         let mut obs = Observation {
             estimates: vec![None; n],
             sigma_um: vec![f64::INFINITY; n],
