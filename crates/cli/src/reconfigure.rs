@@ -81,12 +81,9 @@ pub(crate) struct ReconfigureArgs {
     /// on-board storage of pre-computed trajectories allows).
     #[arg(long)]
     pub(crate) no_preload: bool,
-    /// Simulation: start from the datum pose (the night's first field) instead of from a
-    /// previous field's configuration.
-    #[arg(long)]
-    pub(crate) from_datum: bool,
-    /// Simulation: seed of the previous field's random targets, which the plane is moved to
-    /// (untimed) before the reconfiguration (default: --target-seed + 1000).
+    /// Simulation: first move the plane (untimed) to the random targets of this seed, so the
+    /// reconfiguration starts from a previous field's configuration, as in operations,
+    /// instead of from the commissioning datum pose (the night's first field, the default).
     #[arg(long)]
     pub(crate) previous_seed: Option<u64>,
     /// Directory for the report, SVG plots and the final residuals CSV.
@@ -217,8 +214,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             "protocol-level simulation (virtual positioners, NOT the firmware; bit-timed buses)"
         }
     );
-    if !a.from_datum {
-        let seed = a.previous_seed.unwrap_or(a.target_seed + 1000);
+    if let Some(seed) = a.previous_seed {
         progress.bar.set_message("previous field: blind move");
         let previous = targets::random_targets(&fp.layout, seed);
         let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)?;
