@@ -97,6 +97,16 @@ pub struct PlannerConfig {
     pub engine: PhaseEngine,
     /// Simulated phases: time after which robots still short of the fold stop trying, s.
     pub sim_horizon_s: f64,
+    /// Simulated phases: how many times the neighbourhood of robots left short is simulated
+    /// again, each run under another variant of the right-of-way rules (a locked cluster is
+    /// often a matter of who goes first), keeping every improvement. 0 turns re-runs off.
+    /// SDSS-V, seeds 0-15: 1 run leaves 0.27 % of targets unreached, 6 none (BENCHMARKS.md).
+    #[serde(default = "default_sim_runs")]
+    pub sim_runs: usize,
+}
+
+fn default_sim_runs() -> usize {
+    6
 }
 
 impl Default for PlannerConfig {
@@ -117,6 +127,7 @@ impl Default for PlannerConfig {
             deadlock_effort: 2,
             engine: PhaseEngine::Auto,
             sim_horizon_s: 6.0,
+            sim_runs: default_sim_runs(),
         }
     }
 }
@@ -144,6 +155,12 @@ impl PlannerConfig {
             return Err(PlanError::InvalidConfig(format!(
                 "sim_horizon_s {} must be in (0, 60]",
                 self.sim_horizon_s
+            )));
+        }
+        if self.sim_runs > 64 {
+            return Err(PlanError::InvalidConfig(format!(
+                "sim_runs {} must be <= 64",
+                self.sim_runs
             )));
         }
         if self.max_delay_s > 60.0 || self.delay_step_s > 10.0 || self.margin_mm > 10.0 {

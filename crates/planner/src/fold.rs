@@ -71,6 +71,7 @@ impl Ctx<'_> {
             ranges: self.layout.instrument.joint_ranges,
             exact_alpha,
             untangled: vec![false; budget.len()],
+            variant: 0,
             budget,
         }
     }

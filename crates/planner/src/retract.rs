@@ -56,6 +56,10 @@ pub(crate) struct PhaseInput<'a> {
     pub(crate) budget: Vec<[usize; 2]>,
     /// Robots whose pre-planned motion ends in end-game legs (simulation only).
     pub(crate) untangled: Vec<bool>,
+    /// Simulation only: 0 for the plain rules; any other value reshuffles the order in which
+    /// robots decide and breaks right-of-way ties differently (a re-try of a region that
+    /// stayed locked explores another outcome of the same rules).
+    pub(crate) variant: u64,
 }
 
 /// What a phase produced.

@@ -365,23 +365,56 @@ impl<'c> Run<'c, '_> {
         inp: &PhaseInput<'_>,
         other: &[Motion],
     ) -> Option<(usize, Option<PhaseResult>)> {
-        let n = self.n();
-        let failed: Vec<usize> = (0..n).filter(|&i| this.failed[i]).collect();
-        if failed.is_empty() {
+        if !this.failed.iter().any(|f| *f) {
             return None;
         }
-        let redo = self.redo_region(&failed, this);
         let again = PhaseInput {
-            preplanned: (0..n)
-                .map(|i| (!redo[i]).then(|| this.motions[i].clone()))
-                .collect(),
-            untangled: this.untangled.clone(),
             budget: self.budget_beside(other),
             ..inp.clone()
         };
-        let r = self.ctx.run_phase(&again, self.mode);
-        let short = |p: &PhaseResult| p.failed.iter().filter(|f| **f).count();
-        Some((r.stars, (short(&r) < failed.len()).then_some(r)))
+        Some(self.improve(this, &again, 0))
+    }
+
+    /// Re-simulate the neighbourhood of the robots `base` left short ([`Self::redo_region`]),
+    /// under variant `first` of the rules and then further variants, each run from the best
+    /// result so far, until none is short or [`PlannerConfig::sim_runs`] runs are spent: the
+    /// robots that steered by their fields, and the best result if it leaves fewer short than
+    /// `base`.
+    ///
+    /// [`PlannerConfig::sim_runs`]: crate::PlannerConfig::sim_runs
+    fn improve(
+        &self,
+        base: &PhaseResult,
+        inp: &PhaseInput<'_>,
+        first: u64,
+    ) -> (usize, Option<PhaseResult>) {
+        let n = self.n();
+        let short = |p: &PhaseResult| (0..n).filter(|&i| p.failed[i]).collect::<Vec<_>>();
+        let mut best: Option<PhaseResult> = None;
+        let mut stars = 0;
+        let runs = self.ctx.cfg.sim_runs as u64;
+        for variant in first..first + runs {
+            let from = best.as_ref().unwrap_or(base);
+            let left = short(from);
+            if left.is_empty() {
+                break;
+            }
+            let redo = self.redo_region(&left, from);
+            let again = PhaseInput {
+                preplanned: (0..n)
+                    .map(|i| (!redo[i]).then(|| from.motions[i].clone()))
+                    .collect(),
+                untangled: from.untangled.clone(),
+                variant,
+                ..inp.clone()
+            };
+            let r = self.ctx.run_phase(&again, self.mode);
+            stars += r.stars;
+            if short(&r).len() < left.len() {
+                best = Some(r);
+            }
+        }
+        (stars, best)
     }
 
     /// Make phase B agree with the end of phase A: robots that cannot extend park, targets
@@ -468,6 +501,13 @@ impl<'c> Run<'c, '_> {
                 ..self.b_input(p, pre, budget)
             };
             *b = ctx.run_phase(&inp, self.mode);
+            if ctx.simulate(self.mode) && b.failed.iter().any(|f| *f) {
+                let (stars, better) = self.improve(b, &inp, 1);
+                self.deadlock_robots += stars;
+                if let Some(better) = better {
+                    *b = better;
+                }
+            }
             self.deadlock_robots += b.stars;
             self.replans += 1;
             changed.clear();

@@ -111,21 +111,30 @@ fn via_fold_strategy_and_sdss_geometry() {
 }
 
 /// The simulated engine on SDSS-V's geometry, several seeds (each plan verified inside `run`):
-/// success within bounds, and the end game and late moves actually used somewhere.
+/// success within bounds, re-runs under variants of the rules never worse than without, and
+/// (without re-runs, which leave it little to do) the end game and late moves actually used.
 #[test]
 fn sdss_hexagon_simulated_engine() {
     let l = Layout::hexagon("sdss-6", InstrumentConfig::sdss_v(), 6).unwrap();
     let n = l.robots.len();
-    let (mut reached, mut targeted, mut untangled) = (0, 0, 0);
+    let single = PlannerConfig {
+        sim_runs: 0,
+        ..PlannerConfig::default()
+    };
+    let (mut reached, mut reached_single, mut targeted, mut untangled) = (0, 0, 0, 0);
     for seed in 0..4 {
         let (_, out) = run(&l, 40 + seed, vec![false; n], &PlannerConfig::default());
         assert!(out.stats.simulated);
         reached += out.reached();
         targeted += out.targeted();
-        untangled += out.stats.untangled_robots + out.stats.late_robots;
+        let (_, one) = run(&l, 40 + seed, vec![false; n], &single);
+        assert_eq!(one.targeted(), out.targeted());
+        reached_single += one.reached();
+        untangled += one.stats.untangled_robots + one.stats.late_robots;
     }
     let s = reached as f64 / targeted as f64;
-    assert!((0.97..=1.0).contains(&s), "success {s}");
+    assert!((0.99..=1.0).contains(&s), "success {s}");
+    assert!(reached >= reached_single, "{reached} < {reached_single}");
     assert!(untangled > 0, "the end game never ran");
 }
 

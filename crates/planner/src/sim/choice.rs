@@ -15,9 +15,6 @@ use crate::motion::{AxisPath, Motion};
 /// Cost of alpha away from the preferred fold alpha relative to beta's distance to the fold
 /// when the fold alpha is free (the middle turn takes folded robots to their phase-B alpha).
 const FREE_ALPHA_WEIGHT: f64 = 0.25;
-/// Penalty per velocity change, s: a tie-break toward keeping velocities (each change costs a
-/// waypoint), far below what one step of progress is worth (about 6 ms).
-const CHANGE_PENALTY_S: f64 = 1e-5;
 /// Weight of the greedy estimate added to the field value (breaks ties on plateaus).
 const FIELD_TIE_BREAK: f64 = 0.01;
 /// Steps blocked before a robot steers by its navigation field.
@@ -32,6 +29,8 @@ const REQUEST_STEPS: usize = 6;
 const YIELD_WEIGHT_S_PER_MM: f64 = 0.5;
 /// Clearance from the requesting robot's wished-for pose a robot giving way aims for, mm.
 const YIELD_CLEARANCE_MM: f64 = 3.0;
+/// Largest right-of-way head start a variant gives a robot, in steps blocked.
+const VARIANT_BLOCKED_STEPS: u32 = 4;
 
 /// One candidate step.
 struct Candidate {
@@ -162,7 +161,7 @@ impl Sim<'_> {
                     out.push(Candidate {
                         first: [ia, ib],
                         level: [la, lb],
-                        score: self.phi(i, end) + CHANGE_PENALTY_S * changes as f64,
+                        score: self.phi(i, end) + self.p.change_penalty_s * changes as f64,
                     });
                 }
             }
@@ -205,7 +204,28 @@ impl Sim<'_> {
             .cal
             .forward(deg(self.pose[i], self.p.unit_deg))
             .distance(b.centre());
-        (self.blocked[i], (reach * 1.0e6) as u64)
+        (self.blocked[i] + self.head_start(i), (reach * 1.0e6) as u64)
+    }
+
+    /// Steps blocked a variant of the rules credits robot `i` with, in its right of way and
+    /// its turn to decide: 0 to [`VARIANT_BLOCKED_STEPS`] - 1, a fixed reshuffle per variant
+    /// (none for variant 0).
+    pub(super) fn head_start(&self, i: usize) -> u32 {
+        (self.salt(i) * f64::from(VARIANT_BLOCKED_STEPS)) as u32
+    }
+
+    /// Robot `i`'s share of the variant, in [0, 1) (0 for variant 0).
+    fn salt(&self, i: usize) -> f64 {
+        if self.inp.variant == 0 {
+            return 0.0;
+        }
+        // SplitMix64 of the robot and the variant: a fixed, seedless reshuffle.
+        let mut z = (i as u64 ^ self.inp.variant.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            .wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
     }
 
     /// Is commitment `t` of robot `i` clear of replayed robot `j`'s whole remaining motion?

@@ -60,6 +60,16 @@ const MAX_LEVELS: i32 = 12;
 /// next to a neighbour costs two waypoints per step (SDSS-V: 98.9 % of targets reached with
 /// 1 or 2, 99.3 % with 3 to 6; BENCHMARKS.md).
 const MIN_RUN_STEPS: usize = 3;
+/// Price of a velocity change (a waypoint) in the choice of a step, as a fraction of the
+/// progress one step at the lowest velocity level is worth (25 ms at 43 deg/s, 6.3 ms of
+/// full-speed time for the default limits). Below 1, so a robot at rest still sets off for
+/// a step of progress; high enough that it does not spend waypoints on small gains: turning
+/// alpha toward the preferred fold alpha while nothing is in the way (the middle turn does
+/// that in one ramp), or creeping a little closer. SDSS-V, seeds 0-15 with 6 runs per locked
+/// region (BENCHMARKS.md): a mere tie-break (0.002) leaves 0.22 % of targets unreached, 0.16
+/// 0.21 %, 0.3-0.5 0.06-0.12 %, 0.64-0.8 at most 0.03 %; at 1.6 robots hardly set off and
+/// plans fail.
+const CHANGE_PRICE_STEPS: f64 = 0.7;
 
 /// Step size and velocity levels of the simulation.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +86,8 @@ pub(crate) struct SimParams {
     pub(crate) horizon_steps: usize,
     /// Full speeds actually reached, deg/s, per axis.
     pub(crate) speed_deg_s: [f64; 2],
+    /// What a velocity change costs in a step's score, s ([`CHANGE_PRICE_STEPS`]).
+    pub(crate) change_penalty_s: f64,
 }
 
 impl SimParams {
@@ -96,6 +108,8 @@ impl SimParams {
             ((SPEED_DERATE * axes[x].max_speed_deg_s / level_speed(x)).floor() as i32)
                 .clamp(1, MAX_LEVELS)
         });
+        // One step at the lowest beta level, in seconds at full speed (the unit of a score).
+        let slow_step_s = t_s / f64::from(top[1]);
         Self {
             step_ticks,
             top,
@@ -103,6 +117,7 @@ impl SimParams {
             unit_deg: grid.angle_unit_deg,
             horizon_steps: (horizon_s / t_s).ceil() as usize,
             speed_deg_s: [0, 1].map(|x| f64::from(top[x]) * level_speed(x)),
+            change_penalty_s: CHANGE_PRICE_STEPS * slow_step_s,
         }
     }
 }
@@ -283,7 +298,10 @@ impl<'a> Sim<'a> {
             if !braking_only {
                 let mut order: Vec<(u32, f64, usize)> = active
                     .iter()
-                    .map(|&i| (self.blocked[i], self.phi(i, self.pose[i]), i))
+                    .map(|&i| {
+                        let blocked = self.blocked[i] + self.head_start(i);
+                        (blocked, self.phi(i, self.pose[i]), i)
+                    })
                     .collect();
                 order.sort_by(|a, b| b.0.cmp(&a.0).then(b.1.total_cmp(&a.1)).then(a.2.cmp(&b.2)));
                 for &(_, _, i) in &order {
