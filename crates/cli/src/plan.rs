@@ -129,6 +129,10 @@ pub(crate) struct BenchArgs {
     /// Seeds per layout.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
+    /// First seed (seeds run from here: start configuration 100 + seed, targets 200 + seed),
+    /// to check figures on seeds other than the benchmark's.
+    #[arg(long, default_value_t = 0)]
+    seed_offset: u64,
     /// Deadlock effort of the priority schedule (0 = off; default 2).
     #[arg(long, default_value_t = 2)]
     effort: usize,
@@ -376,7 +380,7 @@ pub(crate) fn bench(b: BenchArgs) -> anyhow::Result<()> {
         let n = layout.robots.len();
         let (mut reached, mut targeted, mut worst_plan, mut worst_motion) =
             (0usize, 0usize, 0.0f64, 0.0f64);
-        for seed in 0..b.seeds {
+        for seed in b.seed_offset..b.seed_offset.saturating_add(b.seeds) {
             let current = random_configuration(&layout, 100 + seed);
             let targets = random_targets(&layout, 200 + seed, &[]).targets;
             let req = PlanRequest {
