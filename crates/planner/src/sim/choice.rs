@@ -157,11 +157,20 @@ impl Sim<'_> {
                     ok &= need <= self.inp.budget[i][x] || inc == self.brake_inc(i, x);
                     changes += change;
                 }
+                // Coming to rest on the goal is worth its waypoints whatever the progress (a
+                // last snap is often a fraction of a step).
+                let finishing = end[1] == self.goal[i][1]
+                    && (!self.inp.exact_alpha[i] || end[0] == self.goal[i][0]);
+                let price = if finishing {
+                    0.0
+                } else {
+                    self.p.change_penalty_s * changes as f64
+                };
                 if ok {
                     out.push(Candidate {
                         first: [ia, ib],
                         level: [la, lb],
-                        score: self.phi(i, end) + self.p.change_penalty_s * changes as f64,
+                        score: self.phi(i, end) + price,
                     });
                 }
             }
