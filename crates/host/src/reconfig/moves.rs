@@ -11,6 +11,18 @@ use super::observe::Observation;
 use super::part::Part;
 use super::{correct, wrap};
 
+/// Joint travel above which a correction of a robot already within the tolerance is not
+/// worth its time, deg: 10 deg is ~0.1 s of motion, where a real correction is a fraction of
+/// a degree (10 um at the 3.6 mm fibre radius is 0.16 deg).
+const LARGE_CORRECTION_DEG: f64 = 10.0;
+
+fn large_move(from: JointAngles, to: JointAngles) -> bool {
+    (to.alpha_deg - from.alpha_deg)
+        .abs()
+        .max((to.beta_deg - from.beta_deg).abs())
+        > LARGE_CORRECTION_DEG
+}
+
 impl Loop<'_> {
     /// Reads where every robot is and who answers; robots with an unknown position (silent,
     /// without a datum on both axes, or reporting angles outside the range) are held with
@@ -124,13 +136,24 @@ impl Loop<'_> {
             correct::learn_offset(model, r, self.current[r], p, self.cfg.correction.gain);
             let seen = model.robots[r].calibration.forward(self.current[r]);
             match correct::corrected_joints(model, r, self.current[r], seen, t, 1.0) {
+                // A robot already within the tolerance whose correction is a large move (a
+                // fibre next to its robot's axis, where microns are tens of degrees, or a wrap)
+                // keeps its place: the move would set the iteration's motion time.
+                Ok(j)
+                    if large_move(self.current[r], j)
+                        && p.distance(t) * 1e3 <= self.cfg.tolerance_um => {}
                 Ok(j) if correct::is_wrap(self.current[r], j) => {
                     // A full turn is a planned move of seconds: take the short way to the range
                     // end instead when that lands well inside the tolerance.
                     let short = wrap::clamped_at_range_end(model, self.current[r], j);
                     let miss_um = model.robots[r].calibration.forward(short).distance(t) * 1e3;
                     let wrap = may_wrap && miss_um > 0.5 * self.cfg.tolerance_um;
-                    out.push((r, if wrap { j } else { short }));
+                    let to = if wrap { j } else { short };
+                    // After the wrapping iterations no correction is a large alpha move (a
+                    // second or more for one robot): a fibre next to its axis stays put.
+                    if may_wrap || !correct::is_wrap(self.current[r], to) {
+                        out.push((r, to));
+                    }
                 }
                 Ok(j) => out.push((r, j)),
                 Err(e) => self.fail(r, "correct", e.to_string()),
