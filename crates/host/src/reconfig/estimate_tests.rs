@@ -76,6 +76,8 @@ struct LoopOutcome {
     estimate_rms_um: Vec<f64>,
     /// Per solve: wall time, s.
     solve_s: Vec<f64>,
+    /// Per solve: process CPU time (all threads), s; empty where `/proc` is not readable.
+    solve_cpu_s: Vec<f64>,
     /// Per solve: solver iterations.
     iterations: Vec<usize>,
 }
@@ -118,6 +120,7 @@ fn simulate_loop(
         final_rms_um: 0.0,
         estimate_rms_um: Vec::new(),
         solve_s: Vec::new(),
+        solve_cpu_s: Vec::new(),
         iterations: Vec::new(),
     };
     let rms_um = |v: &[[f64; 2]]| {
@@ -165,8 +168,12 @@ fn simulate_loop(
             e.add_exposure(&sightings, &fsight);
         }
         let t = std::time::Instant::now();
+        let c0 = process_cpu_s();
         let rep = e.solve();
         out.solve_s.push(t.elapsed().as_secs_f64());
+        if let (Some(c0), Some(c1)) = (c0, process_cpu_s()) {
+            out.solve_cpu_s.push(c1 - c0);
+        }
         out.iterations.push(rep.iterations);
         let err: Vec<[f64; 2]> = robots
             .iter()
@@ -195,6 +202,16 @@ fn simulate_loop(
     out
 }
 
+/// User + system CPU time of this process, s (Linux `/proc/self/stat`, 100 ticks per second,
+/// the kernel's USER_HZ on every mainstream configuration).
+fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 /// Solve time and accuracy at WST scale (32,004 robots, 1,524 fiducials), 1 and 2 exposures
 /// per iteration. Prints; run with
 /// `cargo test --release -p tessera-host --lib wst_scale -- --ignored --nocapture`.
@@ -214,9 +231,9 @@ fn wst_scale_solve_figures() {
             };
             let o = simulate_loop("wst", exposures, cfg, 5, Turbulence::default());
             println!(
-                "wst, {exposures} exposure(s), tolerance {tolerance}: solve s {:.3?}, \
-                 iterations {:?}, estimate error um {:.4?}, final {:.4} um",
-                o.solve_s, o.iterations, o.estimate_rms_um, o.final_rms_um
+                "wst, {exposures} exposure(s), tolerance {tolerance}: solve wall s {:.3?}, \
+                 CPU s {:.2?}, iterations {:?}, estimate error um {:.4?}, final {:.4} um",
+                o.solve_s, o.solve_cpu_s, o.iterations, o.estimate_rms_um, o.final_rms_um
             );
         }
     }
