@@ -15,6 +15,10 @@ use crate::reconfig::field::{
     Run, Tap, conjugate_gradients, field_at_runs, scatter_runs, scatter_taps,
 };
 
+/// Fewest sightings worth a thread of their own in one product (~28 taps each, ~0.1 ms of
+/// work per thousand sightings against a thread's start and join).
+const MIN_SIGHTINGS_PER_THREAD: usize = 2_000;
+
 /// One sighting in the system: its exposure's weight offset and its taps.
 #[derive(Debug, Clone, Copy)]
 struct Term {
@@ -157,9 +161,14 @@ impl<'a> NormalEquations<'a> {
         }
     }
 
-    /// Contiguous ranges of groups with about the same number of sightings, one per thread.
+    /// Contiguous ranges of groups with about the same number of sightings, one per thread
+    /// (fewer threads for small systems: a thread costs tens of microseconds per product).
     fn chunks(&self) -> Vec<Range<usize>> {
-        let per = self.terms.len().div_ceil(self.threads).max(1);
+        let threads = self
+            .threads
+            .min(self.terms.len().div_ceil(MIN_SIGHTINGS_PER_THREAD))
+            .max(1);
+        let per = self.terms.len().div_ceil(threads).max(1);
         let mut out = Vec::with_capacity(self.threads);
         let (mut start, mut count) = (0, 0);
         for (i, g) in self.groups.iter().enumerate() {
