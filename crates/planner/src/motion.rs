@@ -289,6 +289,10 @@ pub(crate) enum Route {
     BetaFirst,
     /// Alpha first, beta when alpha has arrived.
     AlphaFirst,
+    /// Both axes at constant speeds in proportion, one segment each: a straight line in joint
+    /// space at no more than one velocity step (slow, but the cheapest in waypoints and the
+    /// one that follows a narrow free corridor).
+    Straight,
 }
 
 /// An undelayed motion from `from` to `to` along `route`.
@@ -299,12 +303,15 @@ pub(crate) fn build_move(
     lim: &crate::limits::MotionLimits,
     grid: &WireGrid,
 ) -> Motion {
+    if route == Route::Straight {
+        return straight_move(from, to, lim, grid);
+    }
     let ra = ramp(from.alpha_deg, to.alpha_deg, &lim.alpha, grid);
     let rb = ramp(from.beta_deg, to.beta_deg, &lim.beta, grid);
     let mut alpha = AxisPath::hold(from.alpha_deg);
     let mut beta = AxisPath::hold(from.beta_deg);
     match route {
-        Route::Together => {}
+        Route::Together | Route::Straight => {}
         Route::BetaFirst => alpha.hold_until(rb.iter().map(|s| s.0).sum()),
         Route::AlphaFirst => beta.hold_until(ra.iter().map(|s| s.0).sum()),
     }
@@ -315,9 +322,59 @@ pub(crate) fn build_move(
     Motion { alpha, beta }
 }
 
+/// [`Route::Straight`]: one segment per axis, both of the same duration, each speed within
+/// one (derated) velocity step and reached within the acceleration limit.
+fn straight_move(
+    from: JointAngles,
+    to: JointAngles,
+    lim: &crate::limits::MotionLimits,
+    grid: &WireGrid,
+) -> Motion {
+    let mut t_s = f64::from(MIN_SEGMENT_TICKS) * grid.tick_s;
+    for (d, l) in [
+        ((to.alpha_deg - from.alpha_deg).abs(), &lim.alpha),
+        ((to.beta_deg - from.beta_deg).abs(), &lim.beta),
+    ] {
+        let v = ACCEL_DERATE * l.max_speed_step_deg_s.min(l.max_speed_deg_s);
+        // Speed d / t within the step, and reached from rest within the acceleration limit
+        // over the segment itself (d / t <= a t).
+        t_s = t_s
+            .max(d / v)
+            .max((d / (ACCEL_DERATE * l.max_accel_deg_s2)).sqrt());
+    }
+    let ticks = ceil_ticks(t_s, grid);
+    let mut m = Motion::hold(from);
+    for (p, a) in [(&mut m.alpha, to.alpha_deg), (&mut m.beta, to.beta_deg)] {
+        if a != p.pts[0].1 {
+            p.pts.push((ticks, a));
+            p.split_long(grid);
+        }
+    }
+    m
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn straight_move_is_a_line_in_joint_space_within_limits() {
+        let grid = WireGrid::default();
+        let lim = crate::limits::MotionLimits::default();
+        let (from, to) = (JointAngles::new(10.0, 20.0), JointAngles::new(40.0, 12.5));
+        let m = build_move(from, to, Route::Straight, &lim, &grid);
+        assert_eq!(m.end(), to);
+        let t = f64::from(m.end_tick());
+        for k in 0..=10 {
+            let p = m.at(t * f64::from(k) / 10.0);
+            let u = f64::from(k) / 10.0;
+            assert!((p.alpha_deg - (10.0 + 30.0 * u)).abs() < 1e-9);
+            assert!((p.beta_deg - (20.0 - 7.5 * u)).abs() < 1e-9);
+        }
+        let v = 30.0 / grid.seconds(m.end_tick());
+        assert!(v <= lim.alpha.max_speed_step_deg_s, "{v}");
+        assert_eq!(m.alpha.pts.len(), 2);
+    }
 
     #[test]
     fn ramp_reaches_goal_within_limits() {

@@ -112,7 +112,8 @@ fn via_fold_strategy_and_sdss_geometry() {
 
 /// The simulated engine on SDSS-V's geometry, several seeds (each plan verified inside `run`):
 /// success within bounds, re-runs under variants of the rules never worse than without, and
-/// (without re-runs, which leave it little to do) the end game and late moves actually used.
+/// (without re-runs and with 30 waypoints per axis, which leave it work) the end game and late
+/// moves actually used.
 #[test]
 fn sdss_hexagon_simulated_engine() {
     let l = Layout::hexagon("sdss-6", InstrumentConfig::sdss_v(), 6).unwrap();
@@ -121,6 +122,9 @@ fn sdss_hexagon_simulated_engine() {
         sim_runs: 0,
         ..PlannerConfig::default()
     };
+    // Fewer waypoints leave more robots short in the simulation: the end game's work.
+    let mut tight = single;
+    tight.grid.max_waypoints_per_axis = 30;
     let (mut reached, mut reached_single, mut targeted, mut untangled) = (0, 0, 0, 0);
     for seed in 0..4 {
         let (_, out) = run(&l, 40 + seed, vec![false; n], &PlannerConfig::default());
@@ -130,7 +134,8 @@ fn sdss_hexagon_simulated_engine() {
         let (_, one) = run(&l, 40 + seed, vec![false; n], &single);
         assert_eq!(one.targeted(), out.targeted());
         reached_single += one.reached();
-        untangled += one.stats.untangled_robots + one.stats.late_robots;
+        let (_, squeezed) = run(&l, 40 + seed, vec![false; n], &tight);
+        untangled += squeezed.stats.untangled_robots + squeezed.stats.late_robots;
     }
     let s = reached as f64 / targeted as f64;
     assert!((0.99..=1.0).contains(&s), "success {s}");

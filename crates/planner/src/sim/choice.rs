@@ -417,6 +417,7 @@ impl Sim<'_> {
             exact_beta_deg: (inp.goal[i].beta_deg < inp.ranges.beta_max_deg - 1e-9)
                 .then_some(inp.goal[i].beta_deg),
             speed_deg_s: self.p.speed_deg_s,
+            cell_deg: super::field::CELL_DEG,
         };
         self.field[i] = Some((Field::build(&spec), step));
         self.fields_built += 1;

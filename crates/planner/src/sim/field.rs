@@ -16,8 +16,9 @@ use tessera_geometry::{Capsule, Disk, JointAngles, JointRanges, Point2};
 
 use crate::collide::Body;
 
-/// Grid spacing of the field, deg (both axes; adjusted so the range ends are grid lines).
-const CELL_DEG: f64 = 5.0;
+/// Grid spacing of the simulation's fields, deg (both axes; adjusted so the range ends are
+/// grid lines).
+pub(crate) const CELL_DEG: f64 = 5.0;
 
 /// What the field's robot must avoid and where it should go.
 pub(crate) struct FieldSpec<'a> {
@@ -34,6 +35,8 @@ pub(crate) struct FieldSpec<'a> {
     pub(crate) exact_beta_deg: Option<f64>,
     /// Full speeds, deg/s.
     pub(crate) speed_deg_s: [f64; 2],
+    /// Grid spacing, deg ([`CELL_DEG`] for the simulation; finer where a route is followed).
+    pub(crate) cell_deg: f64,
 }
 
 /// The field: seconds to the fold from each grid node (infinite where blocked or cut off).
@@ -126,7 +129,7 @@ impl Field {
     pub(crate) fn build(spec: &FieldSpec<'_>) -> Self {
         let r = spec.ranges;
         let grid = |lo: f64, hi: f64| {
-            let n = (((hi - lo) / CELL_DEG).ceil() as usize).max(1) + 1;
+            let n = (((hi - lo) / spec.cell_deg.max(0.5)).ceil() as usize).max(1) + 1;
             (n, (hi - lo) / (n - 1) as f64)
         };
         let (na, da) = grid(r.alpha_min_deg, r.alpha_max_deg);
@@ -234,6 +237,53 @@ impl Field {
         self.bilinear(p).or_else(|| self.nearest(p))
     }
 
+    /// The grid nodes down the field from `p` to where it is lowest (the goal): from the
+    /// reachable node nearest `p` (within two cells), each step to the lowest of the eight
+    /// neighbours; `None` if no node near `p` reaches the goal. A route to follow, not a
+    /// checked one: only the nodes are known clear.
+    pub(crate) fn descend(&self, p: JointAngles) -> Option<Vec<JointAngles>> {
+        let fa = (p.alpha_deg - self.a0) / self.da;
+        let fb = (p.beta_deg - self.b0) / self.db;
+        let (ca, cb) = (fa.round() as i64, fb.round() as i64);
+        let inside = |a: i64, b: i64| a >= 0 && b >= 0 && a < self.na as i64 && b < self.nb as i64;
+        let at = |a: i64, b: i64| self.cost[b as usize * self.na + a as usize];
+        let mut start: Option<(f64, i64, i64)> = None;
+        for ja in ca - 2..=ca + 2 {
+            for jb in cb - 2..=cb + 2 {
+                if !inside(ja, jb) || !at(ja, jb).is_finite() {
+                    continue;
+                }
+                let d = ((ja as f64 - fa).abs() * self.da / self.speed[0])
+                    .max((jb as f64 - fb).abs() * self.db / self.speed[1]);
+                let v = f64::from(at(ja, jb)) + d;
+                if start.is_none_or(|s| v < s.0) {
+                    start = Some((v, ja, jb));
+                }
+            }
+        }
+        let (_, mut a, mut b) = start?;
+        let node = |a: i64, b: i64| {
+            JointAngles::new(self.a0 + a as f64 * self.da, self.b0 + b as f64 * self.db)
+        };
+        let mut out = vec![node(a, b)];
+        // Costs fall strictly along the way, so this ends within the node count.
+        for _ in 0..self.na * self.nb {
+            let here = at(a, b);
+            let next = (-1..=1i64)
+                .flat_map(|da| (-1..=1i64).map(move |db| (a + da, b + db)))
+                .filter(|&(x, y)| inside(x, y) && (x, y) != (a, b))
+                .min_by(|p, q| at(p.0, p.1).total_cmp(&at(q.0, q.1)));
+            match next {
+                Some((x, y)) if at(x, y) < here => {
+                    (a, b) = (x, y);
+                    out.push(node(a, b));
+                }
+                _ => return Some(out),
+            }
+        }
+        Some(out)
+    }
+
     fn nearest(&self, p: JointAngles) -> Option<f64> {
         let fa = (p.alpha_deg - self.a0) / self.da;
         let fb = (p.beta_deg - self.b0) / self.db;
@@ -323,6 +373,7 @@ mod tests {
             alpha_weight_s_per_deg: 0.0,
             exact_beta_deg: None,
             speed_deg_s: [180.0, 180.0],
+            cell_deg: CELL_DEG,
         };
         let f = Field::build(&spec);
         let start = f.value(JointAngles::new(90.0, 0.0)).unwrap();
@@ -332,6 +383,14 @@ mod tests {
         assert!(start > 1.0 && start.is_finite(), "{start}");
         // Turning alpha clockwise first (away from the post) is downhill.
         assert!(f.value(JointAngles::new(70.0, 10.0)).unwrap() < start);
+        // Its route down: from next to the start to a folded node, every node clear.
+        let route = f.descend(JointAngles::new(90.0, 0.0)).unwrap();
+        let last = route.last().unwrap();
+        assert!((last.beta_deg - 180.0).abs() < 1e-9, "{last:?}");
+        assert!(route.len() > 3);
+        for q in &route {
+            assert!(body.capsule(*q).clearance_to(&post) > 0.0, "{q:?}");
+        }
         let clear = FieldSpec {
             obstacles: &[],
             ..spec
