@@ -394,6 +394,14 @@ impl FocalPlane {
     /// transport drives it, else a broadcast `start` (one frame that every node of the segment
     /// receives at the same bit, so within one 0.5 ms tick of each other).
     pub fn arm_and_start(&mut self, robots: &[usize], slot: u8) -> PerRobot<()> {
+        let (mut out, armed) = self.arm(robots, slot);
+        out.extend(self.start(&armed));
+        out
+    }
+
+    /// Arms `slot` on each robot of `robots` (an armed robot waits for [`Self::start`]).
+    /// Returns each robot's answer and the armed nodes of every segment.
+    pub fn arm(&mut self, robots: &[usize], slot: u8) -> (PerRobot<()>, Vec<Vec<NodeId>>) {
         let reqs: Vec<(usize, Request)> = robots
             .iter()
             .map(|r| {
@@ -462,6 +470,13 @@ impl FocalPlane {
             }
             out.insert(robot, res);
         }
+        (out, armed)
+    }
+
+    /// Starts the armed nodes of every segment (`armed[segment]`, from [`Self::arm`]) together.
+    /// Robots that did not hear the start are errors.
+    pub fn start(&mut self, armed: &[Vec<NodeId>]) -> PerRobot<()> {
+        let mut out: PerRobot<()> = BTreeMap::new();
         let starts = self.fleet.each(|e| {
             let mine = armed
                 .get(usize::from(e.segment))

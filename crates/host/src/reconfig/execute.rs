@@ -16,21 +16,31 @@ pub(super) fn moves(t: &tessera_planner::RobotTrajectory) -> bool {
     !t.alpha.waypoints.is_empty() || !t.beta.waypoints.is_empty()
 }
 
+/// Bus time since `t0` (one instant per segment), s: the longest segment's.
+fn since(fp: &FocalPlane, t0: &[BusTime]) -> f64 {
+    fp.fleet
+        .segments
+        .iter()
+        .zip(t0)
+        .map(|(e, t)| e.now().since(*t).as_secs_f64())
+        .fold(0.0, f64::max)
+}
+
 /// Bus time of one executed plan, s (longest segment).
 pub(super) struct Motion {
-    /// From the synchronised start to the last robot idle.
+    /// From the synchronised start to the plan's end.
     pub(super) motion_s: f64,
-    /// Reading back every robot's position afterwards.
+    /// Checking every robot is idle and reading back its position afterwards.
     pub(super) readback_s: f64,
 }
 
 /// Trajectories stored on the robots, ready to start.
 pub(super) struct Uploaded {
-    /// Robots whose upload succeeded.
+    /// Robots whose upload succeeded and that armed.
     pub(super) robots: Vec<usize>,
-    /// The trajectory slot they are in.
-    pub(super) slot: u8,
-    /// Upload bus time, s (longest segment).
+    /// The armed nodes of each segment.
+    pub(super) armed: Vec<Vec<tessera_protocol::NodeId>>,
+    /// Upload and arming bus time, s (longest segment).
     pub(super) upload_s: f64,
 }
 
@@ -103,17 +113,30 @@ impl Loop<'_> {
                 Err(e) => self.fail(r, "upload", e.to_string()),
             }
         }
+        // Armed right away: an armed robot waits for the sync start, so a preloaded plan is
+        // ready to go the moment the reconfiguration starts.
+        let t0: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
+        let (answers, armed) = self.fp.arm(&ok, slot);
+        let arm_s = since(self.fp, &t0);
+        let mut robots = Vec::new();
+        for (r, res) in answers {
+            match res {
+                Ok(()) => robots.push(r),
+                Err(e) => self.fail(r, "arm", e.to_string()),
+            }
+        }
         Uploaded {
-            robots: ok,
-            slot,
-            upload_s,
+            robots,
+            armed,
+            upload_s: upload_s + arm_s,
         }
     }
 
-    /// Arms and starts the robots of `up` on their boards' sync lines, watches the motion and
-    /// reads back where every robot ended. Returns the motion time (from the start to the last
-    /// robot idle) and the read-back time, s (bus clock, longest segment): the robots are
-    /// still by then, so the read-back overlaps the FVC exposure that follows.
+    /// Starts the armed robots of `up` together (sync line or broadcast start), watches the
+    /// motion for the plan's duration, then checks every robot is idle and reads back where it
+    /// ended. Returns the motion time (from the start to the plan's end) and the time of the
+    /// idle check and read-back, s (bus clock, longest segment): the robots are still by then,
+    /// so that overlaps the FVC exposure that follows, and a robot still moving fails.
     pub(super) fn run(
         &mut self,
         plan: &tessera_planner::Plan,
@@ -121,16 +144,20 @@ impl Loop<'_> {
         progress: &mut dyn LoopProgress,
         it: usize,
     ) -> Motion {
-        let (ok, slot) = (up.robots.clone(), up.slot);
+        let ok = up.robots.clone();
         progress.phase(it, "move");
         let t0: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
-        for (r, res) in self.fp.arm_and_start(&ok, slot) {
+        for (r, res) in self.fp.start(&up.armed) {
             if let Err(e) = res {
                 self.fail(r, "start", e.to_string());
             }
         }
+        // Until the plan's end counted from the start frame (its replies, if any, come in
+        // while the robots move).
         let duration = plan.duration_s() + 0.01;
-        self.watch_motion(duration);
+        self.watch_motion(&t0, duration);
+        let motion_s = since(self.fp, &t0);
+        let t1: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
         let idle = self
             .fp
             .wait_idle(Duration::from_secs_f64(self.cfg.motion_margin_s));
@@ -139,16 +166,6 @@ impl Loop<'_> {
                 self.fail(r, "move", e.to_string());
             }
         }
-        let since = |fp: &FocalPlane, t0: &[BusTime]| {
-            fp.fleet
-                .segments
-                .iter()
-                .zip(t0)
-                .map(|(e, t)| e.now().since(*t).as_secs_f64())
-                .fold(0.0, f64::max)
-        };
-        let motion_s = since(self.fp, &t0);
-        let t1: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
         // Where the firmware says every robot is now: a robot stopped because its neighbour
         // collided is short of its plan's end, and its next trajectory must start where it is
         // (the firmware refuses to arm one that does not).
@@ -189,9 +206,9 @@ impl Loop<'_> {
         }
     }
 
-    /// Lets every segment run for `duration`, stopping a robot's same-segment neighbours at
+    /// Lets every segment run until `duration` after `since` (its start), stopping a robot's same-segment neighbours at
     /// once when it reports a collision; collided robots are then failures.
-    fn watch_motion(&mut self, duration: f64) {
+    fn watch_motion(&mut self, since: &[BusTime], duration: f64) {
         let nb = self.fp.layout.neighbours();
         let node_of: Vec<Option<RobotRef>> = (0..self.current.len())
             .map(|r| self.fp.robot_ref(r))
@@ -203,7 +220,11 @@ impl Loop<'_> {
             .filter_map(|(i, n)| n.map(|n| (n, i)))
             .collect();
         let hits = fp.fleet.each(|e| {
-            let end = e.now() + Duration::from_secs_f64(duration);
+            let from = since
+                .get(usize::from(e.segment))
+                .copied()
+                .unwrap_or(e.now());
+            let end = from + Duration::from_secs_f64(duration);
             let mut hits = Vec::new();
             while e.now() < end {
                 let step = (e.now() + Duration::from_millis(20)).min(end);
