@@ -5,7 +5,8 @@
 //! where it ended (a 1 deg flood fill of its joint space; `false` means a neighbour would
 //! have to move first).
 //!
-//! `cargo run --release -p tessera-planner --example sdss_failures -- [SEEDS] [FIRST_SEED]`
+//! `cargo run --release -p tessera-planner --example sdss_failures -- [SEEDS] [FIRST_SEED]
+//! [SIM_RUNS]`
 
 use tessera_geometry::Layout;
 use tessera_planner::{
@@ -16,6 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let seeds: u64 = args.next().map_or(Ok(16), |s| s.parse())?;
     let offset: u64 = args.next().map_or(Ok(0), |s| s.parse())?;
+    let runs: Option<usize> = args.next().map(|s| s.parse()).transpose()?;
     if seeds == 0 {
         return Err("SEEDS must be at least 1".into());
     }
@@ -31,7 +33,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             targets: targets.clone(),
             disabled: vec![false; n],
         };
-        let out = plan(&layout, &req, &PlannerConfig::default())?;
+        let mut cfg = PlannerConfig::default();
+        if let Some(r) = runs {
+            cfg.sim_runs = r;
+        }
+        let out = plan(&layout, &req, &cfg)?;
         worst_s = worst_s.max(out.stats.planning_s);
         sum_s += out.stats.planning_s;
         worst_motion = worst_motion.max(out.stats.motion_s);

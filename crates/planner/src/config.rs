@@ -100,7 +100,9 @@ pub struct PlannerConfig {
     /// Simulated phases: how many times the neighbourhood of robots left short is simulated
     /// again, each run under another variant of the right-of-way rules (a locked cluster is
     /// often a matter of who goes first), keeping every improvement. 0 turns re-runs off.
-    /// SDSS-V, seeds 0-15: 1 run leaves 0.27 % of targets unreached, 6 none (BENCHMARKS.md).
+    /// SDSS-V, seeds 0-15: no re-run leaves 0.93 % of targets unreached, 1 0.25 %, 3 0.07 %,
+    /// 6 none (BENCHMARKS.md); each run re-simulates only the neighbourhood of robots left
+    /// short, so it costs little when there are few.
     #[serde(default = "default_sim_runs")]
     pub sim_runs: usize,
 }

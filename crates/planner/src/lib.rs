@@ -58,12 +58,16 @@
 //!      and fits the firmware): every 25 ms each robot picks its velocities (one velocity step
 //!      up, the same, or one down per axis), the choice whose *commitment* (that step, then
 //!      braking to rest) is clear of every neighbour's commitment and brings its stopping
-//!      point closest to the fold; blocked robots steer by a navigation field over their own
+//!      point closest to the fold, a velocity change (a waypoint) being priced at most of a
+//!      slow step's progress; blocked robots steer by a navigation field over their own
 //!      joint space, have right of way by how long they have been blocked and how extended
 //!      they are, and ask the neighbour in their way to give way; waypoints are spent only
 //!      where a velocity changes, within a per-robot budget. Robots still locked together at
 //!      the end are untied by a small search of one-robot-at-a-time ramped moves once
-//!      everything else is at rest (the end game); module `sim` has the details.
+//!      everything else is at rest (the end game; a robot no single move folds follows its
+//!      navigation field in up to 4 legs); the neighbourhood of robots still short is then
+//!      simulated again under variants of the right-of-way rules
+//!      ([`PlannerConfig::sim_runs`]); module `sim` has the details.
 //!
 //!    Collision tests are continuous in time (conservative advancement, or the simulation's
 //!    boundary values plus Lipschitz bound, with a 5 um margin beyond the shapes).
