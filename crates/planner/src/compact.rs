@@ -6,12 +6,16 @@
 //! phase B) and every pair of neighbours is clear for the whole motion (continuous check with
 //! the planner's margin). Each robot turns in its own gap, early or, if that touches a
 //! neighbour, late. If no earlier `S` works, the phases are played one after the other.
+//!
+//! Used with both phase engines (Tessera MUST/WST: longest move 3.1-4.1 s instead of
+//! 5.1-6.3 s played serially). Only the pairs whose relative motion differs from the phases'
+//! own are checked ([`conflicts`]), so it costs little even at WST scale.
 
 use rayon::prelude::*;
 use tessera_geometry::JointAngles;
 
 use crate::collide::{Mover, first_contact, first_contact_disk};
-use crate::fold::Ctx;
+use crate::fold::{Ctx, FoldMode};
 use crate::glue::{Timeline, glue, pause_ticks, waypoints};
 use crate::motion::{AxisPath, Motion};
 
@@ -28,6 +32,7 @@ pub(crate) fn compact(
     middle: &[Motion],
     b: &[Motion],
     fixed: &[Option<JointAngles>],
+    mode: FoldMode,
 ) -> Option<Vec<Motion>> {
     let n = a.len();
     let p = pause_ticks(ctx);
@@ -71,7 +76,29 @@ pub(crate) fn compact(
                 }
             })
             .collect();
-        if conflicts(ctx, &motions).is_empty() {
+        // When each robot's phase B starts moving, and when its middle turn ends (0: none).
+        let b_moves: Vec<u32> = (0..n).map(|i| s + tb - b[i].end_tick()).collect();
+        let turned: Vec<u32> = (0..n)
+            .map(|i| {
+                if fixed[i].is_none() && !middle[i].is_still() {
+                    a_near[i] + p + middle[i].end_tick()
+                } else {
+                    0
+                }
+            })
+            .collect();
+        // Folded robots that may touch (a common fold) are checked whenever one turns.
+        let turns_touch = mode != FoldMode::Private;
+        // A robot is busy with phase A or its middle turn until `busy`.
+        let busy: Vec<u32> = (0..n).map(|i| turned[i].max(a[i].end_tick())).collect();
+        let needs_check = |i: usize, j: usize| {
+            fixed[i].is_some()
+                || fixed[j].is_some()
+                || busy[i] > b_moves[j]
+                || busy[j] > b_moves[i]
+                || (turns_touch && (turned[i] > 0 || turned[j] > 0))
+        };
+        if conflicts(ctx, &motions, &needs_check).is_empty() {
             return Some(motions);
         }
     }
@@ -117,11 +144,25 @@ fn one(ctx: &Ctx<'_>, a: &Motion, m: &Motion, b: &Motion, start_m: u32, s: u32, 
 }
 
 /// Robots in a pair that comes within the margin, touch a fiducial, or have too many
-/// waypoints.
-fn conflicts(ctx: &Ctx<'_>, motions: &[Motion]) -> Vec<usize> {
+/// waypoints. Only the pairs `needs_check` names are checked for contact: in the others,
+/// neither robot holds a fixed pose and neither is still in phase A or its middle turn when
+/// the other starts phase B, so their relative motion is that of phase A (both planned clear
+/// for all time, resting at the end included), then of two folded robots (which cannot touch
+/// in the private fold), then of phase B (both played back on one clock, resting before
+/// included): clear by construction. The verifier checks the whole plan afterwards
+/// regardless.
+fn conflicts(
+    ctx: &Ctx<'_>,
+    motions: &[Motion],
+    needs_check: &(dyn Fn(usize, usize) -> bool + Sync),
+) -> Vec<usize> {
     let w = ctx.cfg.grid.max_waypoints_per_axis;
     let margin = ctx.cfg.margin_mm;
-    let pairs: Vec<(usize, usize)> = ctx.neighbours.pairs().collect();
+    let pairs: Vec<(usize, usize)> = ctx
+        .neighbours
+        .pairs()
+        .filter(|&(i, j)| needs_check(i, j))
+        .collect();
     let mut bad: Vec<usize> = pairs
         .par_iter()
         .filter(|&&(i, j)| {

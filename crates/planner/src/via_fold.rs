@@ -143,11 +143,7 @@ pub(crate) fn plan_via_fold(
     let t = Timeline::new(ctx, &a.motions, &middle, &b.motions);
     // Frozen robots hold their current pose; robots that could not retract end phase A where
     // they stopped and stay there.
-    let overlapped = if ctx.simulate(mode) {
-        compact(ctx, &a.motions, &middle, &b.motions, &poses.fixed)
-    } else {
-        None
-    };
+    let overlapped = compact(ctx, &a.motions, &middle, &b.motions, &poses.fixed, mode);
     let mut motions =
         overlapped.unwrap_or_else(|| serial(ctx, &a.motions, &middle, &b.motions, &poses.fixed));
     let late = if ctx.simulate(mode) {

@@ -167,8 +167,8 @@ fn both_engines_on_both_instruments() {
     }
 }
 
-/// SDSS-V at full size (547 robots), several seeds: the issue-6 goal is 99.9 %; the bound
-/// here is what the planner reaches (BENCHMARKS.md). `cargo test -p tessera-planner
+/// SDSS-V at full size (547 robots), several seeds: the issue-6 goal, 99.9 % (BENCHMARKS.md:
+/// 100 % on the benchmark's 16 seeds, 99.96 % on 16 others). `cargo test -p tessera-planner
 /// --release --features slow-tests`.
 #[cfg(feature = "slow-tests")]
 #[test]
@@ -184,7 +184,7 @@ fn sdss_v_full_size() {
         targeted += out.targeted();
     }
     let s = reached as f64 / targeted as f64;
-    assert!(s >= 0.985, "success {s}");
+    assert!(s >= 0.999, "success {s}");
 }
 
 /// MUST and WST at full scale (slow in debug): `cargo test -p tessera-planner --release --features slow-tests`.
