@@ -76,11 +76,13 @@
 //!    neighbourhood of phase B is re-planned; targets that overlap another target, a disabled
 //!    or stuck robot or a fiducial are refused; robots without a target park at a fold alpha
 //!    clear of their neighbours' targets, or unfolded where none is. With the simulation, a
-//!    robot short in one phase is re-planned with the waypoints the other phase leaves it,
-//!    robots that lost their target get a last move to it once everything stands still, and
-//!    the phases overlap (phase B starts as soon as every robot's own sequence fits and all
-//!    pairs check clear). Every robot off target is reported with a [`BlockReason`]. Disabled
-//!    robots are fixed obstacles.
+//!    robot short in one phase is re-planned with the waypoints the other phase leaves it (and
+//!    its neighbourhood re-simulated under variants of the rules), and robots that lost their
+//!    target get a last move to it once everything stands still. With both engines the phases
+//!    overlap: phase B starts as soon as every robot's own sequence fits and every pair whose
+//!    relative motion differs from the phases' own checks clear (Tessera WST: longest move
+//!    3.1-4.1 s instead of 5.1-6.3 s). Every robot off target is reported with a
+//!    [`BlockReason`]. Disabled robots are fixed obstacles.
 //! 5. The result goes through the independent [`verify()`]; robots it flags are held and the
 //!    plan redone, so a colliding plan is never returned.
 //!
