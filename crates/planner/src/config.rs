@@ -277,3 +277,32 @@ impl PlanOutcome {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn config_saved_before_sim_runs_existed_still_loads() {
+        let cfg = PlannerConfig::default();
+        let mut v = serde_json::to_value(cfg).unwrap();
+        v.as_object_mut().unwrap().remove("sim_runs");
+        let back: PlannerConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back, cfg);
+        assert_eq!(back.sim_runs, 6);
+    }
+
+    #[test]
+    fn too_many_sim_runs_is_refused() {
+        let cfg = PlannerConfig {
+            sim_runs: 65,
+            ..PlannerConfig::default()
+        };
+        assert!(matches!(cfg.validate(), Err(PlanError::InvalidConfig(_))));
+        let ok = PlannerConfig {
+            sim_runs: 0,
+            ..PlannerConfig::default()
+        };
+        assert!(ok.validate().is_ok());
+    }
+}
