@@ -241,8 +241,14 @@ impl Search<'_> {
         out
     }
 
-    /// Fold every robot that can fold straight away, in turn, until none can.
-    fn fold_greedily(&mut self, folded: &mut [bool], legs: &mut Vec<(usize, Motion)>) {
+    /// Fold every robot that can fold straight away, in turn, until none can; with
+    /// `by_field`, along its navigation field where no single leg folds it.
+    fn fold_greedily(
+        &mut self,
+        folded: &mut [bool],
+        legs: &mut Vec<(usize, Motion)>,
+        by_field: bool,
+    ) {
         loop {
             let mut any = false;
             for (k, done) in folded.iter_mut().enumerate() {
@@ -259,7 +265,7 @@ impl Search<'_> {
                     *done = true;
                     legs.push((k, m));
                     any = true;
-                } else if self.fold_by_field(k, legs) {
+                } else if by_field && self.fold_by_field(k, legs) {
                     *done = true;
                     any = true;
                 }
@@ -282,7 +288,8 @@ impl Search<'_> {
         self.nodes += 1;
         let (mark, saved_folded) = (legs.len(), folded.clone());
         let saved: Vec<JointAngles> = self.cluster.iter().map(|&r| self.poses[r]).collect();
-        self.fold_greedily(folded, legs);
+        // Field routes from the cluster as it stands only: after moves aside, single legs.
+        self.fold_greedily(folded, legs, asides == 0);
         if folded.iter().all(|f| *f) {
             return true;
         }

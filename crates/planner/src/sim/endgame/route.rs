@@ -9,6 +9,8 @@ use crate::sim::field::{CELL_DEG, Field, FieldSpec};
 
 /// Most legs of a move along a robot's navigation field (when no single leg reaches a fold).
 const MAX_PATH_LEGS: usize = 4;
+/// Points of the route tried as the end of the next leg (evenly spaced back from its end).
+const ROUTE_PROBES: usize = 8;
 /// Weight of alpha away from the preferred fold alpha, relative to beta, in a field toward a
 /// fold whose alpha is free (as the simulation's).
 const FREE_ALPHA_WEIGHT: f64 = 0.25;
@@ -94,7 +96,15 @@ impl Search<'_> {
         let mut at = None::<usize>;
         for _ in 0..MAX_PATH_LEGS {
             let first = at.map_or(0, |i| i + 1);
-            let found = (first..way.len()).rev().find_map(|j| {
+            // The farthest point first, then every few points back to the next one (a leg
+            // check is the costly part; the route is dense).
+            let left = way.len() - first;
+            let stride = left.div_ceil(ROUTE_PROBES).max(1);
+            let probes = (first..way.len())
+                .rev()
+                .step_by(stride)
+                .chain((stride > 1).then_some(first));
+            let found = probes.into_iter().find_map(|j| {
                 FIELD_ROUTES
                     .iter()
                     .find_map(|&route| self.leg(k, way[j], route).map(|m| (j, m)))
