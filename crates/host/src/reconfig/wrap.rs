@@ -1,14 +1,18 @@
 //! Wraps across the alpha range end: a correction whose alpha target lies past an end of the
 //! [0, 360] deg range is a full turn the other way (the hard stop sits at the seam).
 //!
-//! Two ways to make one, tried in order ([`super::execute`]'s caller, `moves.rs`):
+//! The loop (`moves.rs`) tries, in order:
 //!
-//! * [`direct_wrap`]: the robot's own move with its neighbours still: beta folds only as far as
-//!   the turn needs to clear the neighbours' arms and the fiducials where they stand, alpha
-//!   turns at full speed, beta unfolds to its target. About 2.3 s for the turn, plus a fold
-//!   that is often nothing; the independent verifier has the last word on the merged plan.
-//! * [`wrap_plan`]: the planner's collision-free via-fold move (like a blind move) with every
-//!   other robot fixed: always folds fully, ~3.5-4.5 s.
+//! * [`direct_wrap`] with the fold overlapping the turn, then half overlapping: the robot's
+//!   own move with its neighbours still; beta folds only as far as the turn needs to clear the
+//!   neighbours' arms and the fiducials where they stand ([`shallowest_fold`]), alpha turns at
+//!   full speed, beta unfolds to its target. About 2.3 s;
+//! * [`wrap_plan_around`]: the planner's collision-free via-fold move with every other robot
+//!   fixed, on the part of the plane around the wraps. About 3 s;
+//! * [`direct_wrap`] with fold, turn and unfold one after the other, for what the planner
+//!   could not bring round. Up to ~3.8 s.
+//!
+//! Whatever the way, the independent verifier checks the merged plan; a flagged wrap holds.
 
 use tessera_geometry::{Disk, JointAngles, Layout, Neighbours, Point2};
 use tessera_planner::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireGrid};
