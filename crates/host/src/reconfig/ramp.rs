@@ -6,7 +6,7 @@
 //! `max_speed_step_deg_s`, and each speed held at least `step / max_accel_deg_s2` so the
 //! staircase averages at most the acceleration limit. A move of `D` deg climbs as many stairs
 //! as it has room for, cruises, and climbs down symmetrically; a short one is a single
-//! segment below one step. The verifier checks the result ([`tessera_planner::verify`]).
+//! segment below one step. The verifier checks the result ([`tessera_planner::verify()`]).
 
 use tessera_planner::{AxisLimits, Waypoint, WireGrid};
 
@@ -26,7 +26,7 @@ pub struct Staircase {
 }
 
 impl Staircase {
-    /// Inside `lim` with [`LIMIT_USE`] margin, the top speed capped at `cap_deg_s`.
+    /// Inside `lim` with a 10 % margin (the wire grid's rounding), the top speed capped at `cap_deg_s`.
     pub fn within(lim: &AxisLimits, cap_deg_s: f64, grid: &WireGrid) -> Self {
         let step = LIMIT_USE * lim.max_speed_step_deg_s;
         Self {
