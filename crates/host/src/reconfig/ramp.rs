@@ -26,7 +26,8 @@ pub struct Staircase {
 }
 
 impl Staircase {
-    /// Inside `lim` with a 10 % margin (the wire grid's rounding), the top speed capped at `cap_deg_s`.
+    /// Inside `lim` with a 10 % margin (the wire grid's rounding), the top speed capped at
+    /// `cap_deg_s`.
     pub fn within(lim: &AxisLimits, cap_deg_s: f64, grid: &WireGrid) -> Self {
         let step = LIMIT_USE * lim.max_speed_step_deg_s;
         Self {
