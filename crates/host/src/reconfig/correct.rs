@@ -15,7 +15,7 @@
 //! Each move is a short trajectory (start, optional overshoot, end) at a gentle speed; the
 //! whole set goes through the planner's independent verifier, and robots it flags hold still.
 
-use tessera_geometry::{JointAngles, Layout, Point2};
+use tessera_geometry::{JointAngles, Layout, Neighbours, Point2};
 
 use super::part::Part;
 use super::ramp::{Staircase, push_ramp};
@@ -259,6 +259,20 @@ pub fn correction_plan(
     disabled: &[bool],
     cfg: &CorrectionConfig,
 ) -> (Plan, Vec<usize>) {
+    let nb = layout.neighbours();
+    correction_plan_among(layout, &nb, current, moves, last_dir, disabled, cfg)
+}
+
+/// [`correction_plan`] with the layout's neighbour lists given (the loop computes them once).
+pub fn correction_plan_among(
+    layout: &Layout,
+    nb: &Neighbours,
+    current: &[JointAngles],
+    moves: &[(usize, JointAngles)],
+    last_dir: &mut [[f64; 2]],
+    disabled: &[bool],
+    cfg: &CorrectionConfig,
+) -> (Plan, Vec<usize>) {
     let grid = WireGrid::default();
     let lim = cfg.limits;
     let mut plan = Plan::hold(current).quantize(&grid);
@@ -283,7 +297,6 @@ pub fn correction_plan(
     };
     // The whole plan is checked once; after that only the robots a round changed, with
     // their neighbours ([`Part`]).
-    let nb = layout.neighbours();
     let mut changed: Option<Vec<usize>> = None;
     for _ in 0..6 {
         let involved: Vec<usize> = match &changed {
@@ -297,7 +310,7 @@ pub fn correction_plan(
                 v.dedup();
                 v
             }
-            Some(ch) => Part::around(layout, &nb, ch).flagged(&plan, current, disabled, &vcfg),
+            Some(ch) => Part::around(layout, nb, ch).flagged(&plan, current, disabled, &vcfg),
         };
         let mut now: Vec<usize> = Vec::new();
         for r in involved {

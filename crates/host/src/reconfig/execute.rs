@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use tessera_geometry::JointAngles;
+use tessera_geometry::{JointAngles, Neighbours};
 use tessera_planner::WireGrid;
 use tessera_protocol::{NodeId, Request};
 
@@ -50,6 +50,9 @@ pub(super) struct Loop<'a> {
     pub(super) failures: BTreeMap<usize, Failure>,
     pub(super) current: Vec<JointAngles>,
     pub(super) last_dir: Vec<[f64; 2]>,
+    /// The layout's neighbour lists (computed once: the learned offsets of a few microns do
+    /// not change who can touch whom at the lattice's spacing).
+    pub(super) nb: Neighbours,
 }
 
 impl Loop<'_> {
@@ -209,7 +212,7 @@ impl Loop<'_> {
     /// Lets every segment run until `duration` after `since` (its start), stopping a robot's same-segment neighbours at
     /// once when it reports a collision; collided robots are then failures.
     fn watch_motion(&mut self, since: &[BusTime], duration: f64) {
-        let nb = self.fp.layout.neighbours();
+        let nb = &self.nb;
         let node_of: Vec<Option<RobotRef>> = (0..self.current.len())
             .map(|r| self.fp.robot_ref(r))
             .collect();

@@ -162,12 +162,14 @@ pub fn reconfigure(
     if targets.len() != n {
         return Err(ReconfigError::TargetCount(targets.len(), n));
     }
+    let nb = fp.layout.neighbours();
     let mut lp = Loop {
         fp,
         cfg,
         failures: BTreeMap::new(),
         current: vec![JointAngles::default(); n],
         last_dir: vec![[0.0; 2]; n],
+        nb,
     };
     lp.read_state();
     let joint_targets = lp.solve_targets(targets);
@@ -368,12 +370,14 @@ pub fn blind_move(
     if targets.len() != n {
         return Err(ReconfigError::TargetCount(targets.len(), n));
     }
+    let nb = fp.layout.neighbours();
     let mut lp = Loop {
         fp,
         cfg,
         failures: BTreeMap::new(),
         current: vec![JointAngles::default(); n],
         last_dir: vec![[0.0; 2]; n],
+        nb,
     };
     lp.read_state();
     let joint_targets = lp.solve_targets(targets);

@@ -177,8 +177,9 @@ impl Loop<'_> {
             .iter()
             .copied()
             .partition(|(r, j)| correct::is_wrap(self.current[*r], *j));
-        let (plan, held) = correct::correction_plan(
+        let (plan, held) = correct::correction_plan_among(
             model,
+            &self.nb,
             &self.current,
             &small,
             &mut self.last_dir,
@@ -202,17 +203,24 @@ impl Loop<'_> {
         // shift whole robots and can show contacts the real arms do not have, which the
         // planner refuses to start from); the learned model if the nominal one has a contact.
         let nominal = &self.fp.layout;
-        let wrap =
-            wrap::wrap_plan_around(nominal, &self.current, &wraps, &disabled, &self.cfg.planner)
-                .or_else(|_| {
-                    wrap::wrap_plan_around(
-                        model,
-                        &self.current,
-                        &wraps,
-                        &disabled,
-                        &self.cfg.planner,
-                    )
-                });
+        let wrap = wrap::wrap_plan_around(
+            nominal,
+            &self.nb,
+            &self.current,
+            &wraps,
+            &disabled,
+            &self.cfg.planner,
+        )
+        .or_else(|_| {
+            wrap::wrap_plan_around(
+                model,
+                &self.nb,
+                &self.current,
+                &wraps,
+                &disabled,
+                &self.cfg.planner,
+            )
+        });
         let (wplan, blocked) = match wrap {
             Ok(x) => x,
             Err(e) => (
@@ -251,7 +259,7 @@ impl Loop<'_> {
                 break;
             }
             let merged = wrap::merge_wraps(&plan, &wplan, &ok);
-            let involved = Part::around(model, &model.neighbours(), &ok).flagged(
+            let involved = Part::around(model, &self.nb, &ok).flagged(
                 &merged,
                 &self.current,
                 &disabled,
@@ -284,7 +292,7 @@ impl Loop<'_> {
         disabled: &[bool],
         overlaps: &[f64],
     ) -> (Plan, usize, Vec<(usize, JointAngles)>) {
-        let nb = model.neighbours();
+        let nb = &self.nb;
         let vcfg = VerifyConfig::default();
         let mut merged = plan.clone();
         let mut todo = wraps.to_vec();
@@ -295,7 +303,7 @@ impl Loop<'_> {
             for &(r, to) in &todo {
                 match wrap::direct_wrap(
                     model,
-                    &nb,
+                    nb,
                     &self.current,
                     r,
                     to,
@@ -312,7 +320,7 @@ impl Loop<'_> {
             let flagged = if tried.is_empty() {
                 Vec::new()
             } else {
-                Part::around(model, &nb, &tried).flagged(&merged, &self.current, disabled, &vcfg)
+                Part::around(model, nb, &tried).flagged(&merged, &self.current, disabled, &vcfg)
             };
             // A finding names both robots of a contact; the part holds the tried wraps and their
             // neighbours, whose own pairs the small plan's verification already cleared, so

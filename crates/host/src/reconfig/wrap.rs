@@ -178,13 +178,14 @@ pub fn clamped_at_range_end(layout: &Layout, from: JointAngles, to: JointAngles)
 /// for every robot of the plane (the others hold) and the robots it could not bring round.
 pub fn wrap_plan_around(
     layout: &Layout,
+    nb: &Neighbours,
     current: &[JointAngles],
     wraps: &[(usize, JointAngles)],
     disabled: &[bool],
     cfg: &tessera_planner::PlannerConfig,
 ) -> Result<(Plan, Vec<(usize, String)>), tessera_planner::PlanError> {
     let robots: Vec<usize> = wraps.iter().map(|w| w.0).collect();
-    let part = Part::around(layout, &layout.neighbours(), &robots);
+    let part = Part::around(layout, nb, &robots);
     let local = |r: usize| part.robots.binary_search(&r).ok();
     let local_wraps: Vec<(usize, JointAngles)> = wraps
         .iter()
