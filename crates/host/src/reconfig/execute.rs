@@ -4,10 +4,10 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use tessera_geometry::{JointAngles, Neighbours};
-use tessera_planner::WireGrid;
+use tessera_planner::{PlanRequest, WireGrid};
 use tessera_protocol::{NodeId, Request};
 
-use super::{Failure, LoopProgress, ReconfigConfig, correct};
+use super::{Failure, LoopProgress, ReconfigConfig, ReconfigError, correct};
 use crate::BusTime;
 use crate::engine::{EventKind, RobotRef};
 use crate::fleet::FocalPlane;
@@ -53,6 +53,48 @@ pub(super) struct Loop<'a> {
     /// The layout's neighbour lists (computed once: the learned offsets of a few microns do
     /// not change who can touch whom at the lattice's spacing).
     pub(super) nb: Neighbours,
+}
+
+impl<'a> Loop<'a> {
+    /// The loop on `fp` for `targets` (one per robot): reads where every robot is and solves
+    /// each target's joint angles with the robot's calibration.
+    pub(super) fn open(
+        fp: &'a mut FocalPlane,
+        cfg: &'a ReconfigConfig,
+        targets: &[Option<tessera_geometry::Point2>],
+    ) -> Result<(Self, Vec<Option<JointAngles>>), ReconfigError> {
+        let n = fp.layout.robots.len();
+        if targets.len() != n {
+            return Err(ReconfigError::TargetCount(targets.len(), n));
+        }
+        let nb = fp.layout.neighbours();
+        let mut lp = Loop {
+            fp,
+            cfg,
+            failures: BTreeMap::new(),
+            current: vec![JointAngles::default(); n],
+            last_dir: vec![[0.0; 2]; n],
+            nb,
+        };
+        lp.read_state();
+        let joint_targets = lp.solve_targets(targets);
+        Ok((lp, joint_targets))
+    }
+
+    /// The plan request of a move from where the robots are to `joint_targets`, robots out of
+    /// the loop fixed.
+    pub(super) fn blind_request(&self, joint_targets: &[Option<JointAngles>]) -> PlanRequest {
+        let disabled = self.disabled();
+        PlanRequest {
+            current: self.current.clone(),
+            targets: joint_targets
+                .iter()
+                .zip(&disabled)
+                .map(|(t, d)| if *d { None } else { *t })
+                .collect(),
+            disabled,
+        }
+    }
 }
 
 impl Loop<'_> {

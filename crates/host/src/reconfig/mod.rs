@@ -33,13 +33,12 @@ pub mod report;
 pub mod targets;
 pub mod wrap;
 
-use std::collections::BTreeMap;
 use std::time::Instant;
 
-use tessera_geometry::{JointAngles, Point2};
+use tessera_geometry::Point2;
 use tessera_metrology::MetrologyError;
 use tessera_metrology::pipeline::MeasureConfig;
-use tessera_planner::{PlanRequest, PlannerConfig, RobotStatus as PlanStatus, plan};
+use tessera_planner::{PlannerConfig, RobotStatus as PlanStatus, plan};
 
 pub use camera::{
     FiberViewCamera, FvcModel, LOOP_FIBRE_FLUX_E_PER_S, LOOP_FIDUCIAL_FLUX_E_PER_S, SimFvc, TwinFvc,
@@ -159,20 +158,7 @@ pub fn reconfigure(
         exposures: cfg.final_exposures,
         ..cfg.clone()
     };
-    if targets.len() != n {
-        return Err(ReconfigError::TargetCount(targets.len(), n));
-    }
-    let nb = fp.layout.neighbours();
-    let mut lp = Loop {
-        fp,
-        cfg,
-        failures: BTreeMap::new(),
-        current: vec![JointAngles::default(); n],
-        last_dir: vec![[0.0; 2]; n],
-        nb,
-    };
-    lp.read_state();
-    let joint_targets = lp.solve_targets(targets);
+    let (mut lp, joint_targets) = Loop::open(fp, cfg, targets)?;
     // The host's working model: the layout's calibration, with each robot's centre moved to
     // where the estimate says its fibre is (see `correct::learn_offset`).
     let mut model = lp.fp.layout.clone();
@@ -187,16 +173,7 @@ pub fn reconfigure(
     // Blind move.
     progress.phase(0, "plan");
     let t_plan = Instant::now();
-    let disabled = lp.disabled();
-    let req = PlanRequest {
-        current: lp.current.clone(),
-        targets: joint_targets
-            .iter()
-            .enumerate()
-            .map(|(i, t)| if disabled[i] { None } else { *t })
-            .collect(),
-        disabled,
-    };
+    let req = lp.blind_request(&joint_targets);
     let out = plan(&lp.fp.layout, &req, &cfg.planner)?;
     let planning_s = t_plan.elapsed().as_secs_f64();
     let before: Vec<usize> = lp.failures.keys().copied().collect();
@@ -366,31 +343,8 @@ pub fn blind_move(
     targets: &[Option<Point2>],
     cfg: &ReconfigConfig,
 ) -> Result<BlindMove, ReconfigError> {
-    let n = fp.layout.robots.len();
-    if targets.len() != n {
-        return Err(ReconfigError::TargetCount(targets.len(), n));
-    }
-    let nb = fp.layout.neighbours();
-    let mut lp = Loop {
-        fp,
-        cfg,
-        failures: BTreeMap::new(),
-        current: vec![JointAngles::default(); n],
-        last_dir: vec![[0.0; 2]; n],
-        nb,
-    };
-    lp.read_state();
-    let joint_targets = lp.solve_targets(targets);
-    let disabled = lp.disabled();
-    let req = PlanRequest {
-        current: lp.current.clone(),
-        targets: joint_targets
-            .iter()
-            .enumerate()
-            .map(|(i, t)| if disabled[i] { None } else { *t })
-            .collect(),
-        disabled,
-    };
+    let (mut lp, joint_targets) = Loop::open(fp, cfg, targets)?;
+    let req = lp.blind_request(&joint_targets);
     let out = plan(&lp.fp.layout, &req, &cfg.planner)?;
     let (_, m) = lp.execute(&out.plan, 0, &mut Quiet, 0);
     Ok(BlindMove {

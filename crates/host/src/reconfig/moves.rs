@@ -292,6 +292,9 @@ impl Loop<'_> {
         disabled: &[bool],
         overlaps: &[f64],
     ) -> (Plan, usize, Vec<(usize, JointAngles)>) {
+        if wraps.is_empty() {
+            return (plan, 0, Vec::new());
+        }
         let nb = &self.nb;
         let vcfg = VerifyConfig::default();
         let mut merged = plan.clone();

@@ -313,7 +313,7 @@ pub fn merge_wraps(small: &Plan, wraps: &Plan, robots: &[usize]) -> Plan {
 mod tests {
     use super::*;
     use tessera_geometry::InstrumentConfig;
-    use tessera_planner::{VerifyConfig, verify};
+    use tessera_planner::{VerificationReport, VerifyConfig, verify};
 
     /// Robot 30 of a module (an inner one) wraps from just above 0 deg to just below 360 deg.
     fn wrap_case(neighbour_beta: f64) -> (Layout, Vec<JointAngles>, JointAngles, usize) {
@@ -334,6 +334,20 @@ mod tests {
         (l, cur, JointAngles::new(359.0, 62.0), r)
     }
 
+    /// The verifier's report on `t` with every other robot holding at `cur`.
+    fn verify_alone(l: &Layout, cur: &[JointAngles], t: RobotTrajectory) -> VerificationReport {
+        let mut plan = Plan::hold(cur).quantize(&WireGrid::default());
+        let r = t.robot;
+        plan.trajectories[r] = t;
+        verify(
+            l,
+            &plan,
+            cur,
+            &vec![false; cur.len()],
+            &VerifyConfig::default(),
+        )
+    }
+
     #[test]
     fn folded_neighbours_need_no_fold_and_the_wrap_verifies() {
         let (l, cur, to, r) = wrap_case(180.0);
@@ -341,25 +355,12 @@ mod tests {
         let fold = shallowest_fold(&l, &nb, &cur, r, 62.0, DIRECT_WRAP_MARGIN_MM).unwrap();
         assert_eq!(fold, 62.0);
         let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default(), 0.0).unwrap();
-        let mut plan = Plan::hold(&cur).quantize(&WireGrid::default());
         let end = t.alpha.waypoints.last().unwrap().time_s;
         assert!(end < 2.6, "a bare turn: {end} s");
-        plan.trajectories[r] = t;
-        let rep = verify(
-            &l,
-            &plan,
-            &cur,
-            &vec![false; cur.len()],
-            &VerifyConfig::default(),
-        );
-        assert!(rep.is_clean(), "{:?}", rep.findings);
-        let last = plan.trajectories[r]
-            .alpha
-            .waypoints
-            .last()
-            .unwrap()
-            .angle_deg;
+        let last = t.alpha.waypoints.last().unwrap().angle_deg;
         assert!((last - 359.0).abs() < 1e-3);
+        let rep = verify_alone(&l, &cur, t);
+        assert!(rep.is_clean(), "{:?}", rep.findings);
     }
 
     #[test]
@@ -379,15 +380,7 @@ mod tests {
                 deeper += 1;
             }
             let t = direct_wrap(&l, &nb, &cur, r, to, &CorrectionConfig::default(), 0.0).unwrap();
-            let mut plan = Plan::hold(&cur).quantize(&WireGrid::default());
-            plan.trajectories[r] = t;
-            let rep = verify(
-                &l,
-                &plan,
-                &cur,
-                &vec![false; cur.len()],
-                &VerifyConfig::default(),
-            );
+            let rep = verify_alone(&l, &cur, t);
             assert!(rep.is_clean(), "beta {nb_beta}: {:?}", rep.findings);
         }
         assert!(deeper > 0, "no case needed a deeper fold");
