@@ -8,8 +8,8 @@ use clap::{Args, Subcommand, ValueEnum};
 use tessera_geometry::{JointAngles, Layout, wrap_alpha_into};
 use tessera_planner::{
     PhaseEngine, Plan, PlanOutcome, PlanRequest, PlannerConfig, RobotStatus, Strategy,
-    VerifyConfig, count_on_target, plan, plan_svg, random_configuration, random_targets,
-    read_poses_csv, read_targets_csv, verify,
+    VerifyConfig, benchmark_request, count_on_target, plan, plan_svg, random_configuration,
+    random_targets, read_poses_csv, read_targets_csv, verify,
 };
 
 use crate::layout::load;
@@ -381,13 +381,8 @@ pub(crate) fn bench(b: BenchArgs) -> anyhow::Result<()> {
         let (mut reached, mut targeted, mut worst_plan, mut worst_motion) =
             (0usize, 0usize, 0.0f64, 0.0f64);
         for seed in b.seed_offset..b.seed_offset.saturating_add(b.seeds) {
-            let current = random_configuration(&layout, 100 + seed);
-            let targets = random_targets(&layout, 200 + seed, &[]).targets;
-            let req = PlanRequest {
-                current: current.clone(),
-                targets: targets.clone(),
-                disabled: vec![false; n],
-            };
+            let req = benchmark_request(&layout, seed);
+            let (current, targets) = (&req.current, &req.targets);
             let cfg = config(StrategyArg::Auto, b.effort, b.engine);
             let c0 = cpu_seconds();
             let out = plan(&layout, &req, &cfg)?;
@@ -396,12 +391,12 @@ pub(crate) fn bench(b: BenchArgs) -> anyhow::Result<()> {
             let rep = verify(
                 &layout,
                 &out.plan,
-                &current,
+                current,
                 &req.disabled,
                 &VerifyConfig::default(),
             );
             let vs = t.elapsed().as_secs_f64();
-            let on = count_on_target(&out.plan, &targets, 1e-3);
+            let on = count_on_target(&out.plan, targets, 1e-3);
             let tg = targets.iter().filter(|t| t.is_some()).count();
             reached += on;
             targeted += tg;

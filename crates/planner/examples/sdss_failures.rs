@@ -9,9 +9,7 @@
 //! [SIM_RUNS]`
 
 use tessera_geometry::Layout;
-use tessera_planner::{
-    PlanRequest, PlannerConfig, RobotStatus, plan, random_configuration, random_targets,
-};
+use tessera_planner::{PlannerConfig, RobotStatus, benchmark_request, plan};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -22,17 +20,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("SEEDS must be at least 1".into());
     }
     let layout = Layout::sdss_v()?;
-    let n = layout.robots.len();
     let (mut tg, mut on) = (0, 0);
     let (mut worst_s, mut sum_s, mut worst_motion, mut worst_wp) = (0.0f64, 0.0, 0.0f64, 0);
     for seed in offset..offset + seeds {
-        let current = random_configuration(&layout, 100 + seed);
-        let targets = random_targets(&layout, 200 + seed, &[]).targets;
-        let req = PlanRequest {
-            current: current.clone(),
-            targets: targets.clone(),
-            disabled: vec![false; n],
-        };
+        let req = benchmark_request(&layout, seed);
+        let (current, targets) = (&req.current, &req.targets);
         let mut cfg = PlannerConfig::default();
         if let Some(r) = runs {
             cfg.sim_runs = r;

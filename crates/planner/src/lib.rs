@@ -125,7 +125,8 @@ pub use plan::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireAxis};
 pub use planner::plan;
 pub use svg::plan_svg;
 pub use targets::{
-    TargetSet, random_configuration, random_targets, read_poses_csv, read_targets_csv,
+    TargetSet, benchmark_request, random_configuration, random_targets, read_poses_csv,
+    read_targets_csv,
 };
 pub use verify::{
     Contact, Finding, Obstacle, VerificationReport, VerifyConfig, count_on_target, verify,

@@ -12,6 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tessera_geometry::{JointAngles, Layout, Point2};
 
+use crate::config::PlanRequest;
 use crate::error::InputError;
 
 /// Clearance kept between target poses, mm (above the planner's default margin).
@@ -92,6 +93,17 @@ pub fn random_targets(layout: &Layout, seed: u64, fixed: &[Option<JointAngles>])
         drawn: (0..n)
             .map(|i| drawn[i].filter(|_| fixed.get(i).copied().flatten().is_none()))
             .collect(),
+    }
+}
+
+/// The benchmark's problem number `seed` (`tessera bench plan`, the `sdss_failures` example):
+/// start from [`random_configuration`] with seed `100 + seed`, go to [`random_targets`] with
+/// seed `200 + seed`, no robot disabled.
+pub fn benchmark_request(layout: &Layout, seed: u64) -> PlanRequest {
+    PlanRequest {
+        current: random_configuration(layout, 100 + seed),
+        targets: random_targets(layout, 200 + seed, &[]).targets,
+        disabled: vec![false; layout.robots.len()],
     }
 }
 
