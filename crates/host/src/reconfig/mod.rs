@@ -98,6 +98,18 @@ pub struct ReconfigConfig {
     pub preload_blind: bool,
 }
 
+impl ReconfigConfig {
+    /// FVC exposures of iteration `k`'s image (0 = after the blind move): `final_exposures`
+    /// after the last correction, else `exposures`; at least 1.
+    pub fn exposures_at(&self, k: usize) -> usize {
+        if k >= self.max_corrections {
+            self.final_exposures.max(1)
+        } else {
+            self.exposures.max(1)
+        }
+    }
+}
+
 impl Default for ReconfigConfig {
     fn default() -> Self {
         Self {
@@ -153,11 +165,6 @@ pub fn reconfigure(
     progress: &mut dyn LoopProgress,
 ) -> Result<ReconfigReport, ReconfigError> {
     let n = fp.layout.robots.len();
-    // The image after the last correction, with its own exposure count.
-    let final_cfg = ReconfigConfig {
-        exposures: cfg.final_exposures,
-        ..cfg.clone()
-    };
     let (mut lp, joint_targets) = Loop::open(fp, cfg, targets)?;
     // The host's working model: the layout's calibration, with each robot's centre moved to
     // where the estimate says its fibre is (see `correct::learn_offset`).
@@ -216,9 +223,6 @@ pub fn reconfigure(
     loop {
         let t_proc = Instant::now();
         let last = k >= cfg.max_corrections;
-        if last {
-            lp.cfg = &final_cfg;
-        }
         let obs = lp.observe(fvc, &mut est, targets, k, progress)?;
         let to_correct = if last {
             Vec::new()
@@ -316,12 +320,7 @@ pub fn default_exposures(layout: &tessera_geometry::Layout, correlation_mm: f64)
 /// bus while the first exposure runs (the robots are still); only a read-back longer than
 /// that exposure adds to the time.
 fn fvc_s(cfg: &ReconfigConfig, k: usize, readback_s: f64) -> f64 {
-    let exposures = if k >= cfg.max_corrections {
-        cfg.final_exposures
-    } else {
-        cfg.exposures
-    };
-    cfg.fvc_time_s * exposures.max(1) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
+    cfg.fvc_time_s * cfg.exposures_at(k) as f64 + (readback_s - cfg.fvc_time_s).max(0.0)
 }
 
 /// One planned move of the whole plane to `targets`, without camera or corrections: how a

@@ -55,7 +55,7 @@ impl Loop<'_> {
             })
             .collect();
         let request = MeasureRequest::from_layout(layout, Some(&expected), Some(&self.current))?;
-        let exposures = self.cfg.exposures.max(1);
+        let exposures = self.cfg.exposures_at(k);
         let mut camera_s = 0.0;
         let mut measure_s = 0.0;
         let mut seen = vec![false; n];
