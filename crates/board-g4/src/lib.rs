@@ -1,7 +1,7 @@
 //! # tessera-board-g4
 //!
 //! The Tessera positioner on an STM32G431: two binaries, `tessera-boot` (the bootloader, pages
-//! 0-7) and `tessera-app` (the application, in the slot of `tessera_firmware::layout`), and
+//! 0-11) and `tessera-app` (the application, in the slot of `tessera_firmware::layout`), and
 //! the peripheral bindings of every hardware trait of `tessera_firmware::hw`. All decisions
 //! live in `tessera-firmware`; this crate only moves bits between registers and the entry
 //! points (`Positioner::*`, `Bootloader::*`). Built for `thumbv7em-none-eabihf` only:
