@@ -248,7 +248,7 @@ pub enum TickRate {
 ///
 /// Contract: `request_bootloader` must not reset at once: the board lets the transmit queue
 /// drain (so the acknowledgement reaches the host), then leaves the bootloader's boot request
-/// (issue 4 defines where) and resets.
+/// (in the persistent boot-state words the bootloader reads) and resets.
 pub trait System {
     /// The MCU's 96-bit unique id (on the STM32G4 at 0x1FFF_7590, RM0440 48.1).
     fn unique_id(&self) -> [u8; 12];

@@ -80,8 +80,8 @@ impl InstrumentConfig {
     }
 
     /// SDSS-V robotic focal plane (as modelled by its planner, kaiju): 7.4 mm alpha arm, ~15 mm
-    /// from the beta axis to the fibre, 22.4 mm pitch, 2 mm collision buffer around the beta arm
-    /// (issue 6). Joint ranges alpha [0, 360], beta [0, 180] deg. Fiducial keep-out 1.5 mm is an
+    /// from the beta axis to the fibre, 22.4 mm pitch, 2 mm collision buffer around the beta arm.
+    /// Joint ranges alpha [0, 360], beta [0, 180] deg. Fiducial keep-out 1.5 mm is an
     /// ASSUMPTION.
     pub fn sdss_v() -> Self {
         Self {

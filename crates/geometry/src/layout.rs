@@ -148,7 +148,7 @@ impl Layout {
         Ok(l)
     }
 
-    /// WST: the 508 modules nearest the centre, 32,004 robots (issue 6: ~32,000; the paper's
+    /// WST: the 508 modules nearest the centre, 32,004 robots (the requirement: ~32,000; the paper's
     /// "~476 modules" would hold 29,988).
     pub fn wst() -> Result<Self, GeometryError> {
         let mut l = Self::tiled(InstrumentConfig::tessera(), TilingSpec::MinRobots(32_000))?;

@@ -2,7 +2,7 @@
 //!
 //! A module is a triangular lattice of 11 sites per side (66 sites) with its 3 corners removed
 //! (paper, "New Modular Approach": 3 x 21 = 63 positioners per triangular module). The corners
-//! hold fiducials (issue 6): they are the sites farthest from the module's centre, so fiducials
+//! hold fiducials: they are the sites farthest from the module's centre, so fiducials
 //! there are spread over the whole focal plane and every module carries three.
 //!
 //! Sites are named by barycentric lattice coordinates `(a, b, c)`, non-negative integers with

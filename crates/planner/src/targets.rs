@@ -1,6 +1,6 @@
 //! Targets for tests and benchmarks, and target / pose files.
 //!
-//! Random targets (issue 6): one per robot, uniform in area over its patrol disk (the annulus
+//! Random targets: one per robot, uniform in area over its patrol disk (the annulus
 //! `[|l_alpha - l_beta|, l_alpha + l_beta]` of its calibration), solved with the instrument's
 //! elbow convention; then, as a target assignment would, every pair that would collide at the
 //! targets themselves loses one target (the higher robot index), as do targets inside a
@@ -308,7 +308,7 @@ mod tests {
         );
     }
 
-    /// Issue 6: only targets that collide with another target (or a fiducial or a fixed
+    /// Only targets that collide with another target (or a fiducial or a fixed
     /// robot) are removed, and the higher index of a colliding pair loses. Nothing is removed
     /// to make room for robots left without a target (the planner parks those).
     #[test]

@@ -1,5 +1,5 @@
 //! A verbatim copy of the full axis and circuit model as it was before the speed work
-//! (2026-12, issue 5), kept as the test reference: the optimised [`super::AxisModel`] must
+//! (2026-12), kept as the test reference: the optimised [`super::AxisModel`] must
 //! reproduce it bit for bit on its exact paths, and within the stated tolerances on its
 //! reduced (cruise) path.
 #![allow(dead_code, clippy::all)]
