@@ -211,22 +211,22 @@ impl Calibration {
                     format!("{v} {} is outside [{lo}, {hi}]", info.unit),
                 ));
             }
-            if let Some(s) = s {
-                if !(s.is_finite() && s >= 0.0) {
-                    return Err(StoreError::invalid(
-                        format!("{}_sigma", info.name),
-                        format!("{s} must be finite and >= 0"),
-                    ));
-                }
-            }
-        }
-        if let Some(f) = self.fit {
-            if !(f.rms_um.is_finite() && f.rms_um >= 0.0) {
+            if let Some(s) = s
+                && !(s.is_finite() && s >= 0.0)
+            {
                 return Err(StoreError::invalid(
-                    "fit_rms_um",
-                    format!("{} must be finite and >= 0", f.rms_um),
+                    format!("{}_sigma", info.name),
+                    format!("{s} must be finite and >= 0"),
                 ));
             }
+        }
+        if let Some(f) = self.fit
+            && !(f.rms_um.is_finite() && f.rms_um >= 0.0)
+        {
+            return Err(StoreError::invalid(
+                "fit_rms_um",
+                format!("{} must be finite and >= 0", f.rms_um),
+            ));
         }
         Ok(())
     }

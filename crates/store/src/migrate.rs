@@ -99,7 +99,11 @@ mod tests {
     /// same version. To change the schema, add a migration and pin its hash here.
     #[test]
     fn released_migrations_are_unchanged() {
-        let pinned: [u64; 3] = [0x0, 0x0, 0x0];
+        let pinned: [u64; 3] = [
+            0x308f_f721_4e1a_19b0,
+            0x5118_c391_ce9b_c237,
+            0x495e_4d9e_4086_df96,
+        ];
         for (m, want) in MIGRATIONS.iter().zip(pinned) {
             let got = fnv1a(&m.sql.replace("\r\n", "\n"));
             assert_eq!(got, want, "{} changed: hash {got:#018x}", m.name);
