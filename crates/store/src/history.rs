@@ -4,6 +4,8 @@
 //! identify replies) field for field, in this crate's words, because the store may not depend
 //! on the host; the host converts with plain `From` impls.
 
+use std::io::Write;
+
 use rusqlite::{OptionalExtension, params};
 use serde::Serialize;
 use tessera_geometry::{JointAngles, Point2};
@@ -11,6 +13,25 @@ use tessera_geometry::{JointAngles, Point2};
 use crate::error::{Result, StoreError};
 use crate::open::Store;
 use crate::types::{Timestamp, usize_at};
+
+/// Header of [`Store::export_moves_csv`].
+pub const MOVES_CSV_HEADER: [&str; 15] = [
+    "batch",
+    "at",
+    "at_ms",
+    "source",
+    "field",
+    "iteration",
+    "robot",
+    "target_x_mm",
+    "target_y_mm",
+    "alpha_deg",
+    "beta_deg",
+    "measured_x_mm",
+    "measured_y_mm",
+    "residual_x_um",
+    "residual_y_um",
+];
 
 /// Who played a batch of moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -231,6 +252,22 @@ impl Store {
     }
 
     fn query_moves<P: rusqlite::Params>(&self, tail: &str, p: P) -> Result<Vec<StoredMove>> {
+        let mut out = Vec::new();
+        self.scan_moves(tail, p, |m| {
+            out.push(m);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Calls `f` on each selected move in turn without holding them all in memory (a WST
+    /// night is millions of rows).
+    fn scan_moves<P: rusqlite::Params>(
+        &self,
+        tail: &str,
+        p: P,
+        mut f: impl FnMut(StoredMove) -> Result<()>,
+    ) -> Result<()> {
         let sql = format!(
             "SELECT m.batch, b.at_ms, b.source, b.field, b.iteration, m.robot, m.target_x_mm, \
              m.target_y_mm, m.alpha_deg, m.beta_deg, m.measured_x_mm, m.measured_y_mm, \
@@ -238,35 +275,74 @@ impl Store {
              FROM moves m JOIN move_batches b ON b.id = m.batch {tail}"
         );
         let mut stmt = self.conn.prepare_cached(&sql)?;
-        let rows = stmt.query_map(p, |r| {
+        let mut rows = stmt.query(p)?;
+        while let Some(r) = rows.next()? {
             let pt = |a: Option<f64>, b: Option<f64>| a.zip(b);
-            Ok((
-                r.get::<_, i64>(0)?,
-                r.get::<_, i64>(1)?,
-                r.get::<_, String>(2)?,
-                r.get::<_, String>(3)?,
-                r.get::<_, u32>(4)?,
-                MoveRecord {
+            let source: String = r.get(2)?;
+            f(StoredMove {
+                batch: r.get(0)?,
+                at: Timestamp(r.get(1)?),
+                source: MoveSource::parse(&source)?,
+                field: r.get(3)?,
+                iteration: r.get(4)?,
+                record: MoveRecord {
                     robot: usize_at(r, 5)?,
                     target_mm: Point2::new(r.get(6)?, r.get(7)?),
                     commanded: JointAngles::new(r.get(8)?, r.get(9)?),
                     measured_mm: pt(r.get(10)?, r.get(11)?).map(|(x, y)| Point2::new(x, y)),
                     residual_um: pt(r.get(12)?, r.get(13)?).map(|(x, y)| [x, y]),
                 },
-            ))
-        })?;
-        rows.map(|row| {
-            let (batch, at, source, field, iteration, record) = row?;
-            Ok(StoredMove {
-                batch,
-                at: Timestamp(at),
-                source: MoveSource::parse(&source)?,
-                field,
-                iteration,
-                record,
-            })
-        })
-        .collect()
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Writes the move history as CSV, oldest first, optionally of one robot and one field
+    /// only; returns the number of rows. Columns: `batch, at, at_ms, source, field,
+    /// iteration, robot, target_x_mm, target_y_mm, alpha_deg, beta_deg, measured_x_mm,
+    /// measured_y_mm, residual_x_um, residual_y_um` (empty cell: not measured).
+    pub fn export_moves_csv(
+        &self,
+        robot: Option<usize>,
+        field: Option<&str>,
+        out: impl Write,
+    ) -> Result<u64> {
+        let mut w = csv::Writer::from_writer(out);
+        let csv_err = |e: csv::Error| StoreError::invalid("CSV output", e.to_string());
+        w.write_record(MOVES_CSV_HEADER).map_err(csv_err)?;
+        let mut n = 0_u64;
+        let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+        self.scan_moves(
+            "WHERE (?1 IS NULL OR m.robot = ?1) AND (?2 IS NULL OR b.field = ?2) \
+             ORDER BY m.batch, m.robot",
+            params![robot.map(robot_id), field],
+            |m| {
+                let r = &m.record;
+                w.write_record([
+                    m.batch.to_string(),
+                    m.at.to_string(),
+                    m.at.0.to_string(),
+                    m.source.as_str().to_string(),
+                    m.field,
+                    m.iteration.to_string(),
+                    r.robot.to_string(),
+                    r.target_mm.x_mm.to_string(),
+                    r.target_mm.y_mm.to_string(),
+                    r.commanded.alpha_deg.to_string(),
+                    r.commanded.beta_deg.to_string(),
+                    opt(r.measured_mm.map(|p| p.x_mm)),
+                    opt(r.measured_mm.map(|p| p.y_mm)),
+                    opt(r.residual_um.map(|d| d[0])),
+                    opt(r.residual_um.map(|d| d[1])),
+                ])
+                .map_err(csv_err)?;
+                n += 1;
+                Ok(())
+            },
+        )?;
+        w.flush()
+            .map_err(|e| StoreError::invalid("CSV output", e.to_string()))?;
+        Ok(n)
     }
 
     /// Adds `deltas` to the robots' health counters (creating them at `at`). One
