@@ -1,6 +1,8 @@
 //! The database file: migrations from empty and from every earlier schema, idempotent open,
 //! and every kind of bad file refused with a typed error and left byte for byte as it was.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 
 use rusqlite::Connection;
@@ -266,7 +268,7 @@ fn a_damaged_file_is_corrupt_and_left_alone() {
     }
     std::fs::write(&p, &bytes).unwrap();
     let outcome = Store::open(&p).and_then(|db| db.check().map(|()| db));
-    let e = outcome.err().expect("a damaged file must not open cleanly");
+    let e = outcome.expect_err("a damaged file must not open cleanly");
     assert!(matches!(e, StoreError::Corrupt { .. }), "{e}");
     assert!(e.to_string().contains("backup"), "{e}");
     assert_eq!(
