@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 
 mod bus_load;
+mod db;
 mod firmware;
 mod firmware_update;
 mod fleet;
@@ -55,6 +56,8 @@ enum Command {
     /// Benchmarks and models whose figures BENCHMARKS.md records.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// The robot database: robots and states, calibration versions, move history.
+    Db(db::DbArgs),
 }
 
 /// `tessera firmware`: the firmware logic on the host, and fleet updates.
@@ -87,6 +90,7 @@ fn main() -> anyhow::Result<()> {
         Command::Fleet(a) => fleet::run(a),
         Command::BusLoad(a) => bus_load::run(a),
         Command::Layout(a) => layout::run(a),
+        Command::Db(a) => db::run(a),
         Command::Plan(a) => plan::run(a),
         Command::Bench(BenchCmd::Plan(a)) => plan::bench(a),
         Command::Fvc(cmd) => fvc::run(cmd),

@@ -149,6 +149,18 @@ impl Store {
         })
     }
 
+    /// Writes [`Store::calibration_document`] of version `v` as pretty-printed JSON.
+    /// Returns the number of robots.
+    pub fn export_calibrations_json(&self, v: VersionId, mut out: impl Write) -> Result<usize> {
+        let doc = self.calibration_document(v)?;
+        let io = |e: std::io::Error| StoreError::invalid("JSON output", e.to_string());
+        serde_json::to_writer_pretty(&mut out, &doc)
+            .map_err(|e| StoreError::invalid("JSON output", e.to_string()))?;
+        out.write_all(b"\n").map_err(io)?;
+        out.flush().map_err(io)?;
+        Ok(doc.robots.len())
+    }
+
     /// Reads a calibration CSV (module docs) and checks it against the database's robots;
     /// returns the rows to pass to [`Store::add_calibration_version`]. `source` names the
     /// input in errors.
