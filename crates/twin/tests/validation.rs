@@ -335,8 +335,14 @@ fn spread_and_mean(o: &[f64]) -> (f64, f64) {
 fn ten_datum_cycles_find_the_stop_within_50_um() {
     let o = datum_offsets(10, 21);
     let (spread, mean) = spread_and_mean(&o);
-    eprintln!("10 datum cycles: offset at the fibre mean {mean:.1} um, spread {spread:.1} um");
-    assert!(spread <= 50.0, "spread {spread:.1} um");
+    eprintln!("10 datum cycles: offset at the fibre mean {mean:.1} um, spread {spread:.2} um");
+    // The requirement is <= 50 um; the measured spread is 0.2 um (BENCHMARKS.md). Bounded on
+    // both sides near that figure: a spread of nothing would mean the sensing noise and the
+    // varying approach no longer reach the datum, and one of several um a degraded detector.
+    assert!(
+        (0.05..=1.0).contains(&spread),
+        "spread {spread:.2} um, measured 0.2 um (requirement <= 50 um)"
+    );
     assert_at_the_stop(mean);
 }
 
@@ -353,8 +359,16 @@ fn datum_repeatability_over_100_cycles_is_within_50_um() {
     let (spread, mean) = spread_and_mean(&o);
     let sd = (o.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / o.len() as f64).sqrt();
     eprintln!(
-        "100 datum cycles: offset at the fibre mean {mean:.1} um, sd {sd:.2} um, spread {spread:.1} um"
+        "100 datum cycles: offset at the fibre mean {mean:.1} um, sd {sd:.2} um, spread {spread:.2} um"
     );
-    assert!(spread <= 50.0, "spread {spread:.1} um");
+    // Measured: spread 0.3 um, sd 0.06 um (BENCHMARKS.md); the requirement is <= 50 um.
+    assert!(
+        (0.1..=1.5).contains(&spread),
+        "spread {spread:.2} um, measured 0.3 um (requirement <= 50 um)"
+    );
+    assert!(
+        (0.02..=0.3).contains(&sd),
+        "sd {sd:.2} um, measured 0.06 um"
+    );
     assert_at_the_stop(mean);
 }
