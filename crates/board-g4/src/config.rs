@@ -24,8 +24,8 @@ pub const SYSCLK_HZ: u32 = HSE_HZ / PLL_M * PLL_N / PLL_R;
 pub const BOOT_SYSCLK_HZ: u32 = HSE_HZ;
 
 /// Hardware id the images for this board carry ([`tessera_protocol::image`] header) and that
-/// `identify` reports; the same value as the twin's and the mock's STM32G431 boards.
-pub const HARDWARE_ID: u16 = 0x0431;
+/// `identify` reports.
+pub const HARDWARE_ID: u16 = tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 
 // ---------------------------------------------------------------------------------------------
 // PWM and control tick (tessera_firmware::hw timing contract)

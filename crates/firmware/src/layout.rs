@@ -116,10 +116,10 @@ pub const CONFIG_FRAME: u32 = 128;
 /// Frame size of the position log (4 double words: the brown-out save programs 4 x 91 us).
 pub const POSITION_FRAME: u32 = 32;
 
-/// Trajectory slots a positioner stores. The paper's EPFL design stores up to 50 per
-/// positioner ("Camera Positioning Feedback"); 23 pages x 4 frames = 92 frames hold them with
-/// the two erased pages the log keeps in reserve (see [`crate::record_log`]).
-pub const TRAJECTORY_SLOTS: u8 = 50;
+/// Trajectory slots a positioner stores (a wire fact: the protocol's slot range); 23 pages x 4
+/// frames = 92 frames hold them with the two erased pages the log keeps in reserve (see
+/// [`crate::record_log`]).
+pub use tessera_protocol::trajectory::TRAJECTORY_SLOTS;
 
 /// Pages the application may erase and program (everything it owns is contiguous).
 pub const APPLICATION_DATA: PageRange = PageRange {

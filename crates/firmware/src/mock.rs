@@ -168,7 +168,7 @@ impl System for MockHardware {
         self.uid
     }
     fn hardware_id(&self) -> u16 {
-        0x0431
+        tessera_protocol::image::TESSERA_G431_HARDWARE_ID
     }
     fn reset_cause(&self) -> ResetCause {
         self.reset_cause

@@ -180,13 +180,15 @@ fn an_absent_node_is_reported_silent() {
     assert!(outcomes[..20].iter().all(|o| *o == NodeOutcome::Booted));
 }
 
-/// A full segment (756 nodes) and a 48 KiB image: the broadcast costs at most 1.3x the raw
-/// stream, loss-free and with 1e-4 per-node loss. Slow (about 10 s): `cargo test -p
+/// A full segment (756 nodes) and the largest image the application slot holds (46,656 B with
+/// its header): the broadcast costs at most 1.3x the raw stream, loss-free and with 1e-4
+/// per-node loss, and every node boots it. Slow (about 10 s): `cargo test -p
 /// tessera-firmware --release --test boot_broadcast -- --ignored`.
 #[test]
 #[ignore]
-fn full_segment_48k_within_1_3x_of_the_raw_limit() {
-    let (old, img) = (image(1000, V1, 41), image(48 * 1024 - 64, V2, 42));
+fn full_segment_full_slot_within_1_3x_of_the_raw_limit() {
+    let body = tessera_firmware::layout::APPLICATION_IMAGE_MAX as usize - 64;
+    let (old, img) = (image(1000, V1, 41), image(body, V2, 42));
     let raw: u64 = (0..img.len().div_ceil(8) as u16)
         .map(|i| {
             let f = tessera_protocol::Message::update_data(11, i, boot_support::chunk_of(&img, i))

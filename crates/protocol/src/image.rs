@@ -26,6 +26,9 @@ use crate::units::FirmwareVersion;
 
 /// Image magic, `b"TSFW"`.
 pub const IMAGE_MAGIC: [u8; 4] = *b"TSFW";
+/// Hardware id of the Tessera positioner board (STM32G431, after its part number): what the
+/// board's `identify` reports and the images built for it carry.
+pub const TESSERA_G431_HARDWARE_ID: u16 = 0x0431;
 /// Current header format.
 pub const IMAGE_FORMAT_VERSION: u16 = 1;
 /// Header length in bytes.

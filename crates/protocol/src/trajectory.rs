@@ -31,6 +31,10 @@ use crate::units::{JointAngle, Ticks};
 
 /// Most waypoints (segments) per axis (paper).
 pub const MAX_WAYPOINTS_PER_AXIS: usize = 50;
+/// Trajectory slots a positioner stores, so the valid range of every `slot` field is
+/// `0..TRAJECTORY_SLOTS`. The paper's EPFL design stores up to 50 per positioner ("Camera
+/// Positioning Feedback"); the firmware's flash layout sizes its store from this constant.
+pub const TRAJECTORY_SLOTS: u8 = 50;
 /// Most data frames of one upload.
 pub const MAX_DATA_FRAMES: usize = MAX_WAYPOINTS_PER_AXIS;
 /// Longest single step, ticks.

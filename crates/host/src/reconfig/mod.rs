@@ -259,7 +259,12 @@ pub fn reconfigure(
         moved_now = cplan.trajectories.iter().filter(|t| moves(t)).count();
         let before: Vec<usize> = lp.failures.keys().copied().collect();
         let before_pose = lp.current.clone();
-        let (upload_s, m) = lp.execute(&cplan, (k % 50) as u8, progress, k);
+        let (upload_s, m) = lp.execute(
+            &cplan,
+            (k % usize::from(tessera_protocol::trajectory::TRAJECTORY_SLOTS)) as u8,
+            progress,
+            k,
+        );
         for t in cplan.trajectories.iter().filter(|t| moves(t)) {
             let r = t.robot;
             let (Some(a), Some(b)) = (before_pose.get(r), lp.current.get(r)) else {

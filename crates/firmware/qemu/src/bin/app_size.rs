@@ -76,7 +76,7 @@ impl System for Board {
         black_box([0; 12])
     }
     fn hardware_id(&self) -> u16 {
-        black_box(0x0431)
+        black_box(tessera_protocol::image::TESSERA_G431_HARDWARE_ID)
     }
     fn reset_cause(&self) -> ResetCause {
         black_box(ResetCause::PowerOn)
