@@ -88,7 +88,7 @@ pub mod timing;
 pub mod trajectory;
 pub mod units;
 
-pub use command::{COMMANDS, CommandCode, CommandInfo, Origin, Runs};
+pub use command::{COMMANDS, CommandCode, CommandInfo, Origin, Repeat, Runs};
 pub use frame::{Frame, FrameError};
 pub use id::{Address, BulkId, Direction, Header, Id, IdError, NodeId, Seq};
 pub use msg::reply::{Identity, Reply, StatusReport, Telemetry, UpdateProgress};
