@@ -7,10 +7,12 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use tessera_geometry::{JointAngles, Layout, wrap_alpha_into};
 use tessera_planner::{
-    PhaseEngine, Plan, PlanOutcome, PlanRequest, PlannerConfig, RobotStatus, Strategy,
+    PhaseEngine, PlanFile, PlanOutcome, PlanRequest, PlannerConfig, RobotStatus, Strategy,
     VerifyConfig, benchmark_request, count_on_target, plan, plan_svg, random_configuration,
     random_targets, read_poses_csv, read_targets_csv, verify,
 };
+
+use tessera_planner::verify::{Finding, Obstacle};
 
 use crate::layout::load;
 
@@ -61,19 +63,22 @@ impl EngineArg {
 /// Where the robots are now.
 #[derive(Args)]
 struct CurrentArgs {
-    /// Layout: module, segment, must, wst or sdss-v.
-    #[arg(long, default_value = "module")]
-    layout: String,
-    /// Perturb every calibration randomly with this seed.
+    /// Layout: module, segment, must, wst or sdss-v (default: module; `plan verify`: the
+    /// plan's own).
+    #[arg(long)]
+    layout: Option<String>,
+    /// Perturb every calibration randomly with this seed (`plan verify`: default the plan's).
     #[arg(long)]
     calibration_seed: Option<u64>,
-    /// Current joint angles, CSV `robot,alpha_deg,beta_deg` (robots not listed are folded).
+    /// Current joint angles, CSV `robot,alpha_deg,beta_deg` (robots not listed are folded), as
+    /// `tessera fleet positions -o FILE` writes it (`plan verify`: default the plan's start).
     #[arg(long, conflicts_with = "current_seed")]
     current: Option<PathBuf>,
     /// Start from a random collision-free configuration with this seed (default: all folded).
     #[arg(long)]
     current_seed: Option<u64>,
-    /// Disabled robots (fixed obstacles), comma-separated indices.
+    /// Disabled robots (fixed obstacles), comma-separated indices (`plan verify`: default the
+    /// plan's).
     #[arg(long, value_delimiter = ',')]
     disabled: Vec<usize>,
 }
@@ -169,16 +174,33 @@ fn read(p: &Path) -> anyhow::Result<String> {
     std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
 }
 
-fn current_state(at: &CurrentArgs) -> anyhow::Result<(Layout, Vec<JointAngles>, Vec<bool>)> {
-    let layout = load(&at.layout, at.calibration_seed)?;
-    let n = layout.robots.len();
-    let current = match (&at.current, at.current_seed) {
-        (Some(p), _) => read_poses_csv(&read(p)?, &layout, &folded(&layout))
-            .with_context(|| format!("in {}", p.display()))?,
-        (None, Some(s)) => random_configuration(&layout, s),
-        (None, None) => folded(&layout),
+/// The layout, start poses and disabled robots `at` describes; `plan` fills what `at` leaves
+/// out from a plan file's identity and start.
+fn current_state(
+    at: &CurrentArgs,
+    plan: Option<&PlanFile>,
+) -> anyhow::Result<(Layout, Vec<JointAngles>, Vec<bool>)> {
+    let id = plan.and_then(|p| p.identity.as_ref());
+    let name = match (&at.layout, id) {
+        (Some(l), _) => l.clone(),
+        (None, Some(id)) => id.layout.clone(),
+        (None, None) => "module".into(),
     };
-    let mut disabled = vec![false; n];
+    let seed = at.calibration_seed.or(id.and_then(|i| i.calibration_seed));
+    let layout = load(&name, seed)?;
+    let n = layout.robots.len();
+    let from_plan = plan.filter(|p| p.start.len() == n);
+    let current = match (&at.current, at.current_seed, from_plan) {
+        (Some(p), _, _) => read_poses_csv(&read(p)?, &layout, &folded(&layout))
+            .with_context(|| format!("in {}", p.display()))?,
+        (None, Some(s), _) => random_configuration(&layout, s),
+        (None, None, Some(p)) => p.start.clone(),
+        (None, None, None) => folded(&layout),
+    };
+    let mut disabled = match from_plan {
+        Some(p) if at.disabled.is_empty() => p.disabled_flags(n),
+        _ => vec![false; n],
+    };
     for &d in &at.disabled {
         if d >= n {
             bail!("--disabled {d}: unknown robot (the layout has robots 0..{n})");
@@ -203,7 +225,7 @@ fn config(strategy: StrategyArg, effort: usize, engine: EngineArg) -> PlannerCon
 }
 
 fn run_make(m: MakeArgs) -> anyhow::Result<()> {
-    let (layout, current, disabled) = current_state(&m.at)?;
+    let (layout, current, disabled) = current_state(&m.at, None)?;
     let targets = match (&m.targets, m.seed) {
         (Some(p), _) => {
             read_targets_csv(&read(p)?, &layout).with_context(|| format!("in {}", p.display()))?
@@ -247,8 +269,14 @@ fn run_make(m: MakeArgs) -> anyhow::Result<()> {
         count_on_target(&out.plan, &targets, 1e-3)
     );
     if let Some(p) = &m.out {
-        std::fs::write(p, out.plan.to_json()?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        let file = PlanFile::new(
+            &layout,
+            m.at.calibration_seed,
+            &current,
+            &disabled,
+            out.plan.clone(),
+        );
+        std::fs::write(p, file.to_json()?).with_context(|| format!("writing {}", p.display()))?;
         println!("wrote plan {}", p.display());
     }
     if let Some(p) = &m.svg {
@@ -263,14 +291,80 @@ fn run_make(m: MakeArgs) -> anyhow::Result<()> {
         }
         std::fs::write(p, s).with_context(|| format!("writing {}", p.display()))?;
     }
-    if !rep.is_clean() {
+    if let Some(f) = rep.findings.first() {
         bail!(
-            "the verifier found {} problems, first: {:?}",
+            "the verifier found {} problems; the first: {}",
             rep.findings.len(),
-            rep.findings.first()
+            finding_text(f)
         );
     }
     Ok(())
+}
+
+/// A verifier finding as a sentence.
+pub(crate) fn finding_text(f: &Finding) -> String {
+    let ax = |a: &tessera_planner::verify::Axis| match a {
+        tessera_planner::verify::Axis::Alpha => "alpha",
+        tessera_planner::verify::Axis::Beta => "beta",
+    };
+    match f {
+        Finding::Contact(c) => format!(
+            "robot {} touches {} at t = {:.4} s (clearance {:.4} mm)",
+            c.robot,
+            match c.other {
+                Obstacle::Robot(j) => format!("robot {j}"),
+                Obstacle::Fiducial(k) => format!("fiducial {k}"),
+            },
+            c.time_s,
+            c.clearance_mm
+        ),
+        Finding::Shape(s) => format!("the plan does not fit the layout: {s}"),
+        Finding::NotFinite { robot, axis } => {
+            format!(
+                "robot {robot} {}: a time or angle is not a finite number",
+                ax(axis)
+            )
+        }
+        Finding::StartMismatch {
+            robot,
+            axis,
+            plan_deg,
+            current_deg,
+        } => format!(
+            "robot {robot} {}: the plan starts at {plan_deg:.4} deg but the robot stands at {current_deg:.4} deg",
+            ax(axis)
+        ),
+        Finding::TimeNotIncreasing { robot, axis, index } => format!(
+            "robot {robot} {}: waypoint {index} is not later than the one before",
+            ax(axis)
+        ),
+        Finding::TooManyWaypoints { robot, axis, count } => format!(
+            "robot {robot} {}: {count} waypoints, more than the firmware stores",
+            ax(axis)
+        ),
+        Finding::Wire {
+            robot,
+            axis,
+            index,
+            what,
+        } => format!("robot {robot} {} waypoint {index}: {what}", ax(axis)),
+        Finding::OutOfRange {
+            robot,
+            axis,
+            index,
+            angle_deg,
+        } => format!(
+            "robot {robot} {} waypoint {index}: {angle_deg:.4} deg is outside the joint range",
+            ax(axis)
+        ),
+        Finding::Limit {
+            robot,
+            axis,
+            index,
+            what,
+        } => format!("robot {robot} {} waypoint {index}: {what}", ax(axis)),
+        Finding::DisabledMoves { robot } => format!("robot {robot} is disabled but moves"),
+    }
 }
 
 fn report(out: &PlanOutcome) {
@@ -336,8 +430,22 @@ fn cpu_seconds() -> f64 {
 }
 
 fn run_verify(v: VerifyArgs) -> anyhow::Result<()> {
-    let (layout, current, disabled) = current_state(&v.at)?;
-    let plan = Plan::from_json(&read(&v.plan)?)?;
+    let file = PlanFile::from_json(&read(&v.plan)?)
+        .with_context(|| format!("reading plan {}", v.plan.display()))?;
+    let (layout, current, disabled) = current_state(&v.at, Some(&file))?;
+    match &file.identity {
+        Some(id) => {
+            if let Some(why) = id.mismatch(&layout) {
+                bail!("{}: {why}", v.plan.display());
+            }
+        }
+        None => println!(
+            "{}: a plan without identity (format 0): checked against layout `{}` and the given start",
+            v.plan.display(),
+            layout.name
+        ),
+    }
+    let plan = file.plan;
     let t = Instant::now();
     let rep = verify(
         &layout,
@@ -361,10 +469,13 @@ fn run_verify(v: VerifyArgs) -> anyhow::Result<()> {
         );
     }
     for f in rep.findings.iter().take(20) {
-        println!("  {f:?}");
+        println!("  {}", finding_text(f));
+    }
+    if rep.findings.len() > 20 {
+        println!("  ... and {} more", rep.findings.len() - 20);
     }
     if !rep.is_clean() {
-        bail!("plan rejected");
+        bail!("plan rejected: {} findings", rep.findings.len());
     }
     Ok(())
 }

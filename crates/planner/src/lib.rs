@@ -107,6 +107,7 @@ pub mod limits;
 mod motion;
 mod park;
 pub mod plan;
+pub mod plan_file;
 mod planner;
 mod retract;
 mod sim;
@@ -122,6 +123,7 @@ pub use config::{
 pub use error::{InputError, PlanError};
 pub use limits::{AxisLimits, MotionLimits, WireGrid};
 pub use plan::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireAxis};
+pub use plan_file::{PLAN_FORMAT, PlanFile, PlanIdentity, calibration_id};
 pub use planner::plan;
 pub use svg::plan_svg;
 pub use targets::{

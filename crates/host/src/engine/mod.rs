@@ -3,8 +3,12 @@
 //! * Every request gets the next 6-bit sequence number of its destination
 //!   (`tessera_protocol::Seq`); a reply matches a request by command, sender and sequence.
 //! * Unanswered requests are retried up to [`EngineConfig::retries`] times with a fresh
-//!   sequence number, except those that must not run twice (`goto_relative`, `start`); a reply
-//!   to an abandoned attempt is reported as a late-reply event, never silently dropped.
+//!   sequence number, as the protocol's command table allows ([`Repeat`]): never those that
+//!   must not run twice (`goto_relative`, `start`, data frames). A repeat refused because the
+//!   lost first attempt already took effect (already armed, already in its datum, the
+//!   application already booted: [`CommandCode::already_done`]) counts as success
+//!   ([`Answer::repeat_done`]). A reply to an abandoned attempt is reported as a late-reply
+//!   event, never silently dropped.
 //! * Group requests collect the answer of every node of the expected set; nodes that stay
 //!   silent are asked again one by one, and still-silent ones are reported by name.
 //! * Collision and fault reports are delivered as [`Event`]s and update the [`Safety`] state
@@ -21,7 +25,8 @@ use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
 use tessera_protocol::{
-    Address, CommandCode, Frame, Message, NodeId, Origin, Reply, Request, Seq, Status,
+    Address, CommandCode, Frame, Message, NodeId, Origin, Repeat, Reply, ReplyCode, Request, Seq,
+    Status,
 };
 
 pub use error::{CommandError, RobotRef, Target};
@@ -32,13 +37,30 @@ pub use types::{Answer, EngineConfig, EngineStats, Event, EventKind, GroupResult
 use crate::time::BusTime;
 use crate::transport::{TimedFrame, Transport, TransportError};
 
-/// Commands a retry must not repeat: they act relative to the state the first attempt may
-/// already have changed.
+/// Whether the protocol's command table allows repeating `cmd` after a lost reply.
 fn retry_safe(cmd: CommandCode) -> bool {
-    !matches!(
-        cmd,
-        CommandCode::GoToRelative | CommandCode::Start | CommandCode::TrajectoryData
-    )
+    cmd.info().repeat != Repeat::Never
+}
+
+/// The answer to a repeat (`attempt > 0`): a refusal that shows the earlier attempt took
+/// effect becomes success, marked [`Answer::repeat_done`].
+fn settle_repeat(command: CommandCode, attempt: u32, a: Answer) -> Answer {
+    if attempt == 0 || a.code.is_ok() || command.info().repeat != Repeat::IfDone {
+        return a;
+    }
+    let status = match a.reply {
+        Reply::Rejected(s) => s,
+        _ => Status::EMPTY,
+    };
+    if command.already_done(a.code, status) {
+        Answer {
+            code: ReplyCode::Ok,
+            repeat_done: true,
+            ..a
+        }
+    } else {
+        a
+    }
 }
 
 /// The request engine of one segment.
@@ -237,6 +259,7 @@ impl<T: Transport> SegmentEngine<T> {
                         reply,
                         time: f.time,
                         from: header.address,
+                        repeat_done: false,
                     },
                 ))
             }
@@ -330,9 +353,20 @@ impl<T: Transport> SegmentEngine<T> {
         &mut self,
         reqs: &[(NodeId, Request)],
     ) -> Vec<Result<Answer, CommandError>> {
+        self.request_many_from(reqs, 0)
+    }
+
+    /// [`Self::request_many`] where each request is already attempt `first_attempt` (the
+    /// unicast repeats of a group request some nodes did not answer).
+    fn request_many_from(
+        &mut self,
+        reqs: &[(NodeId, Request)],
+        first_attempt: u32,
+    ) -> Vec<Result<Answer, CommandError>> {
         let mut results: Vec<Option<Result<Answer, CommandError>>> =
             (0..reqs.len()).map(|_| None).collect();
-        let mut queue: VecDeque<(usize, u32)> = (0..reqs.len()).map(|i| (i, 0)).collect();
+        let mut queue: VecDeque<(usize, u32)> =
+            (0..reqs.len()).map(|i| (i, first_attempt)).collect();
         let mut inflight: HashMap<Key, (usize, u32, BusTime)> = HashMap::new();
         let timeout = self.config.reply_timeout;
         loop {
@@ -369,11 +403,15 @@ impl<T: Transport> SegmentEngine<T> {
                 Ok(Some(f)) => {
                     if let Some((key, a)) = self.dispatch(f) {
                         match inflight.remove(&key) {
-                            Some((i, _, _)) => {
+                            Some((i, attempt, _)) => {
                                 if let (CommandCode::ClearFault, Address::Node(n)) = (key.0, key.1)
                                     && a.code.is_ok()
                                 {
                                     self.safety.cleared(n);
+                                }
+                                let a = settle_repeat(key.0, attempt, a);
+                                if a.repeat_done {
+                                    self.stats.repeats_done += 1;
                                 }
                                 results[i] = Some(Ok(a));
                             }
@@ -497,8 +535,10 @@ impl<T: Transport> SegmentEngine<T> {
             .copied()
             .collect();
         if !silent.is_empty() && retry_safe(command) && self.config.retries > 0 {
+            // A silent node may have acted on the group request and lost its reply: the
+            // unicast is its second attempt.
             let reqs: Vec<(NodeId, Request)> = silent.iter().map(|n| (*n, req)).collect();
-            for (n, r) in silent.iter().zip(self.request_many(&reqs)) {
+            for (n, r) in silent.iter().zip(self.request_many_from(&reqs, 1)) {
                 match r {
                     Ok(a) => {
                         result.answers.insert(*n, a);

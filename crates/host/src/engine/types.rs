@@ -42,6 +42,10 @@ pub struct Answer {
     pub time: BusTime,
     /// Sender.
     pub from: Address,
+    /// The answer to a repeat after a lost reply was a refusal showing the first attempt had
+    /// already taken effect (`tessera_protocol::CommandCode::already_done`); `code` is then
+    /// `Ok` and `reply` the refusal's payload.
+    pub repeat_done: bool,
 }
 
 /// Something a node said on its own, or a frame the engine could not place.
@@ -98,6 +102,8 @@ pub struct EngineStats {
     pub timeouts: u64,
     /// Frames sent that expect no answer (trajectory and firmware data).
     pub data_frames: u64,
+    /// Repeats refused because the lost first attempt had taken effect, counted as success.
+    pub repeats_done: u64,
 }
 
 /// The result of a group request.

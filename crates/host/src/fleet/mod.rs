@@ -7,6 +7,7 @@
 
 pub mod commission;
 pub mod discovery;
+pub mod motion;
 pub mod trajectory;
 pub mod update;
 
@@ -309,21 +310,42 @@ impl FocalPlane {
         out
     }
 
-    /// Absolute go-to for each `(robot, target)`; robots move independently (no plan).
+    /// Absolute go-to for each `(robot, target)`; robots move independently (no plan). A
+    /// target that is not a finite angle inside the layout's joint ranges is not sent.
     pub fn goto(&mut self, moves: &[(usize, JointAngles)]) -> PerRobot<()> {
-        let reqs: Vec<(usize, Request)> = moves
-            .iter()
-            .map(|(r, j)| {
-                (
-                    *r,
-                    Request::GoToAbsolute {
-                        alpha: Some(JointAngle::from_deg(j.alpha_deg)),
-                        beta: Some(JointAngle::from_deg(j.beta_deg)),
-                    },
-                )
-            })
-            .collect();
-        self.unicast(&reqs)
+        let ranges = self.layout.instrument.joint_ranges;
+        let mut refused: PerRobot<()> = BTreeMap::new();
+        let mut reqs: Vec<(usize, Request)> = Vec::new();
+        for (r, j) in moves {
+            let req = Request::GoToAbsolute {
+                alpha: Some(JointAngle::from_deg(j.alpha_deg)),
+                beta: Some(JointAngle::from_deg(j.beta_deg)),
+            };
+            let finite = j.alpha_deg.is_finite() && j.beta_deg.is_finite();
+            if finite && ranges.contains(*j, 1e-9) {
+                reqs.push((*r, req));
+                continue;
+            }
+            refused.insert(
+                *r,
+                Err(CommandError::Encode {
+                    target: self.target_of(*r),
+                    command: req.command(),
+                    reason: format!(
+                        "target alpha {} / beta {} deg is {}: alpha must lie in [{}, {}] deg and beta in [{}, {}] deg",
+                        j.alpha_deg,
+                        j.beta_deg,
+                        if finite { "outside the joint ranges" } else { "not a finite number" },
+                        ranges.alpha_min_deg,
+                        ranges.alpha_max_deg,
+                        ranges.beta_min_deg,
+                        ranges.beta_max_deg
+                    ),
+                }),
+            );
+        }
+        let mut out: PerRobot<()> = self
+            .unicast(&reqs)
             .into_iter()
             .map(|(r, a)| {
                 let req = reqs
@@ -332,15 +354,51 @@ impl FocalPlane {
                     .map_or(Request::Status, |x| x.1);
                 (r, a.and_then(|a| self.expect(r, req, a, |_| Some(()))))
             })
-            .collect()
+            .collect();
+        out.extend(refused);
+        out
+    }
+
+    /// Status of every robot, robots silent to the group request asked again one by one
+    /// (status is harmless to repeat), so that a lost reply does not pass for a dead robot.
+    pub fn status_patient(&mut self) -> PerRobot<StatusReport> {
+        let mut st = self.status();
+        for _ in 0..STATUS_REASKS {
+            let silent: Vec<(usize, Request)> = st
+                .iter()
+                .filter(|(_, s)| matches!(s, Err(CommandError::Timeout { .. })))
+                .map(|(r, _)| (*r, Request::Status))
+                .collect();
+            if silent.is_empty() {
+                break;
+            }
+            for (r, a) in self.unicast(&silent) {
+                let res = a.and_then(|a| {
+                    self.expect(r, Request::Status, a, |x| match x {
+                        Reply::Status(s) => Some(s),
+                        _ => None,
+                    })
+                });
+                st.insert(r, res);
+            }
+        }
+        st
     }
 
     /// Polls status every 50 ms of bus time until no robot moves, or `max_wait`; robots still
-    /// moving (or silent) then are errors.
+    /// moving (or silent after [`Self::status_patient`]) then are errors.
     pub fn wait_idle(&mut self, max_wait: Duration) -> PerRobot<()> {
         let start = self.now();
         loop {
             let st = self.status();
+            let moving = st
+                .values()
+                .any(|s| s.as_ref().is_ok_and(|s| s.flags.intersects(MOVING)));
+            let st = if moving && self.now().since(start) < max_wait {
+                st
+            } else {
+                self.status_patient()
+            };
             let moving: Vec<usize> = st
                 .iter()
                 .filter(|(_, s)| s.as_ref().is_ok_and(|s| s.flags.intersects(MOVING)))
@@ -421,6 +479,10 @@ impl FocalPlane {
         self.fleet.segments.iter().map(|e| e.stats_busy()).collect()
     }
 }
+
+/// Rounds of unicast status requests to robots silent to a group status request (each
+/// itself retried by the engine).
+const STATUS_REASKS: usize = 2;
 
 /// Either axis moving.
 pub const MOVING: Status =

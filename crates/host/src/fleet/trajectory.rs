@@ -474,8 +474,43 @@ impl FocalPlane {
     }
 
     /// Starts the armed nodes of every segment (`armed[segment]`, from [`Self::arm`]) together.
-    /// Robots that did not hear the start are errors.
+    /// A start is never repeated (a late start would move a robot out of step with its
+    /// neighbours), so a robot silent to it is asked its status: one no longer armed heard the
+    /// start and lost only its reply; one still armed did not hear it and is an error (and
+    /// stopped, so that it does not start on a later sync pulse).
     pub fn start(&mut self, armed: &[Vec<NodeId>]) -> PerRobot<()> {
+        let mut out = self.start_once(armed);
+        let silent: Vec<(usize, Request)> = out
+            .iter()
+            .filter(|(_, r)| matches!(r, Err(CommandError::Timeout { .. })))
+            .map(|(r, _)| (*r, Request::Status))
+            .collect();
+        if silent.is_empty() {
+            return out;
+        }
+        let mut still_armed = Vec::new();
+        for (r, a) in self.unicast(&silent) {
+            match a {
+                Ok(Answer {
+                    reply: Reply::Status(s),
+                    ..
+                }) if !s.flags.contains(tessera_protocol::Status::ARMED) => {
+                    out.remove(&r);
+                }
+                Ok(Answer {
+                    reply: Reply::Status(_),
+                    ..
+                }) => still_armed.push((r, Request::Stop)),
+                _ => {}
+            }
+        }
+        if !still_armed.is_empty() {
+            let _ = self.unicast(&still_armed);
+        }
+        out
+    }
+
+    fn start_once(&mut self, armed: &[Vec<NodeId>]) -> PerRobot<()> {
         let mut out: PerRobot<()> = BTreeMap::new();
         let starts = self.fleet.each(|e| {
             let mine = armed
