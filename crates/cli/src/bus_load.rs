@@ -5,20 +5,22 @@ use clap::Args;
 use tessera_geometry::{InstrumentConfig, Layout};
 use tessera_host::busload::{BusLoadConfig, analyse};
 
+use crate::args;
+
 /// `tessera bus-load` options.
 #[derive(Debug, Args)]
 pub(crate) struct BusLoadArgs {
     /// Reconfiguration cycle, s (paper: < 40 s).
-    #[arg(long, default_value_t = 40.0)]
+    #[arg(long, default_value_t = 40.0, value_parser = args::positive_seconds)]
     pub(crate) cycle_s: f64,
     /// Fraction of the cycle the reconfiguration traffic may use (the rest is margin).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = args::positive_fraction)]
     pub(crate) budget_fraction: f64,
     /// Correction iterations.
     #[arg(long, default_value_t = 2)]
     pub(crate) corrections: usize,
-    /// Telemetry polling rate, Hz.
-    #[arg(long, default_value_t = 1.0)]
+    /// Telemetry polling rate, Hz (0: no telemetry).
+    #[arg(long, default_value_t = 1.0, value_parser = args::non_negative_f64)]
     pub(crate) telemetry_hz: f64,
     /// Seed of the module reconfiguration planned for the waypoint counts.
     #[arg(long, default_value_t = 1)]

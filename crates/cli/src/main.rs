@@ -4,6 +4,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bus_load;
 mod firmware;
 mod firmware_update;

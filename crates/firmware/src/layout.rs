@@ -119,7 +119,7 @@ pub const POSITION_FRAME: u32 = 32;
 /// Trajectory slots a positioner stores. The paper's EPFL design stores up to 50 per
 /// positioner ("Camera Positioning Feedback"); 23 pages x 4 frames = 92 frames hold them with
 /// the two erased pages the log keeps in reserve (see [`crate::record_log`]).
-pub const TRAJECTORY_SLOTS: u8 = 50;
+pub const TRAJECTORY_SLOTS: u8 = tessera_protocol::trajectory::TRAJECTORY_SLOTS;
 
 /// Pages the application may erase and program (everything it owns is contiguous).
 pub const APPLICATION_DATA: PageRange = PageRange {

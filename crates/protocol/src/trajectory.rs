@@ -31,6 +31,10 @@ use crate::units::{JointAngle, Ticks};
 
 /// Most waypoints (segments) per axis (paper).
 pub const MAX_WAYPOINTS_PER_AXIS: usize = 50;
+/// Trajectory slots a positioner stores, numbered 0 to `TRAJECTORY_SLOTS - 1`: the slot field
+/// of an upload and of an arm addresses one of them. The paper's EPFL design stores up to 50
+/// per positioner ("Camera Positioning Feedback").
+pub const TRAJECTORY_SLOTS: u8 = 50;
 /// Most data frames of one upload.
 pub const MAX_DATA_FRAMES: usize = MAX_WAYPOINTS_PER_AXIS;
 /// Longest single step, ticks.
