@@ -34,7 +34,9 @@ pub(crate) fn positive_f64(s: &str) -> Result<f64, String> {
     if v > 0.0 {
         Ok(v)
     } else {
-        Err(format!("{v} is not positive: the value must be greater than 0"))
+        Err(format!(
+            "{v} is not positive: the value must be greater than 0"
+        ))
     }
 }
 
@@ -64,7 +66,9 @@ pub(crate) fn probability(s: &str) -> Result<f64, String> {
     if (0.0..=1.0).contains(&v) {
         Ok(v)
     } else {
-        Err(format!("{v} is not a probability: the value must be in [0, 1]"))
+        Err(format!(
+            "{v} is not a probability: the value must be in [0, 1]"
+        ))
     }
 }
 
@@ -74,11 +78,15 @@ pub(crate) fn positive_fraction(s: &str) -> Result<f64, String> {
     if v > 0.0 && v <= 1.0 {
         Ok(v)
     } else {
-        Err(format!("{v} is not a fraction: the value must be in (0, 1]"))
+        Err(format!(
+            "{v} is not a fraction: the value must be in (0, 1]"
+        ))
     }
 }
 
 /// A trajectory slot number: 0 to the protocol's slot count minus one.
+// For `fleet play --slot`, whose module adopts it separately.
+#[allow(dead_code)]
 pub(crate) fn slot(s: &str) -> Result<u8, String> {
     let v: u64 = s
         .trim()
@@ -147,7 +155,10 @@ mod tests {
     #[test]
     fn slot_is_below_the_protocol_count() {
         assert_eq!(slot("0"), Ok(0));
-        assert_eq!(slot(&(TRAJECTORY_SLOTS - 1).to_string()), Ok(TRAJECTORY_SLOTS - 1));
+        assert_eq!(
+            slot(&(TRAJECTORY_SLOTS - 1).to_string()),
+            Ok(TRAJECTORY_SLOTS - 1)
+        );
         let e = slot(&TRAJECTORY_SLOTS.to_string()).unwrap_err();
         assert!(e.contains("does not exist"), "{e}");
         assert!(slot("-1").is_err());

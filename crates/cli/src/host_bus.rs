@@ -17,6 +17,8 @@ use tessera_host::transport::slcan::{PosixSerial, Slcan};
 use tessera_host::transport::socketcan::SocketCan;
 use tessera_host::twin::{TwinConfig, TwinFocalPlane};
 
+use crate::args;
+
 /// Focal-plane presets.
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
 pub(crate) enum LayoutName {
@@ -75,33 +77,33 @@ pub(crate) struct BusArgs {
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
     /// Simulation: fraction of frames destroyed by bus errors (retransmitted).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     pub(crate) error_rate: f64,
     /// Simulation (`sim` only): fraction of frames one receiver misses (FIFO overrun).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     pub(crate) rx_drop_rate: f64,
     /// Simulation: nodes start unassigned and without datum (first boot).
     #[arg(long)]
     pub(crate) first_boot: bool,
     /// Simulation: centre position tolerance, um (1 sigma per axis).
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = args::tolerance)]
     pub(crate) centre_tolerance_um: f64,
     /// Simulation: arm-length tolerance, um (1 sigma).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = args::tolerance)]
     pub(crate) arm_tolerance_um: f64,
     /// Simulation: zero-angle tolerance, deg (1 sigma).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::tolerance)]
     pub(crate) zero_tolerance_deg: f64,
     /// Simulation: datum rotor-angle uncertainty alpha_hs0, electrical deg (paper: +/-40).
-    #[arg(long, default_value_t = 40.0)]
+    #[arg(long, default_value_t = 40.0, value_parser = args::non_negative_f64)]
     pub alpha_hs0_elec_deg: f64,
     /// Simulation: gear backlash at the joint, deg (default: the twin's gear preset, 1 deg;
     /// `sim`: 0.05 deg).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_negative_f64)]
     pub(crate) backlash_deg: Option<f64>,
     /// Twin: backlash compensation written to the firmware at commissioning, deg (default:
     /// the gear's nominal play, i.e. the twin's value).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_negative_f64)]
     pub(crate) backlash_comp_deg: Option<f64>,
 }
 

@@ -12,6 +12,7 @@ use tessera_host::reconfig::{
 };
 use tessera_metrology::turbulence::{Turbulence, TurbulenceKind};
 
+use crate::args;
 use crate::host_bus::{BusArgs, Simulated};
 
 /// Options of `tessera reconfigure`.
@@ -27,30 +28,30 @@ pub(crate) struct ReconfigureArgs {
     #[arg(long, default_value_t = 7)]
     pub(crate) target_seed: u64,
     /// Tolerance, um.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = args::tolerance)]
     pub(crate) tolerance_um: f64,
     /// Correction iterations after the blind move.
     #[arg(long, default_value_t = 2)]
     pub(crate) corrections: usize,
     /// FVC exposure plus readout, s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = args::positive_seconds)]
     pub(crate) fvc_time_s: f64,
     /// Correct robots estimated farther than this from their target, um.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = args::tolerance)]
     pub(crate) correct_above_um: f64,
     /// FVC exposures per iteration (each costs --fvc-time-s and is one more image for the
     /// estimator, with its own dome turbulence). Default: 2 on a plane less than 10
     /// turbulence correlation lengths across (a module, a segment), else 1.
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_count::<usize>)]
     pub(crate) exposures: Option<usize>,
     /// FVC exposures of the image after the last correction (it only measures).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = args::positive_count::<usize>)]
     pub(crate) final_exposures: usize,
     /// Simulation: dome turbulence, RMS um per axis (DESI: 3-8 um).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = args::non_negative_f64)]
     pub(crate) turbulence_um: f64,
     /// Simulation: correlation length of the dome turbulence, mm (tens of mm at DESI).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = args::positive_f64)]
     pub(crate) turbulence_corr_mm: f64,
     /// Simulation: turbulence as independent fields per axis instead of the (physical)
     /// gradient of a wavefront.
@@ -58,19 +59,19 @@ pub(crate) struct ReconfigureArgs {
     pub(crate) turbulence_independent: bool,
     /// Simulation: electrons per second from one back-lit fibre (sets the centroid noise:
     /// 100,000 gives ~1.1 um per axis, 10,000 DESI's ~3 um); fiducials get 4x.
-    #[arg(long, default_value_t = tessera_host::reconfig::LOOP_FIBRE_FLUX_E_PER_S)]
+    #[arg(long, default_value_t = tessera_host::reconfig::LOOP_FIBRE_FLUX_E_PER_S, value_parser = args::positive_f64)]
     pub(crate) fibre_flux: f64,
     /// Do not fit the turbulence (the estimator then only combines the images).
     #[arg(long)]
     pub(crate) no_turbulence_fit: bool,
     /// Estimator: prior RMS of the turbulence per axis, um (default: --turbulence-um).
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_negative_f64)]
     pub(crate) fit_rms_um: Option<f64>,
     /// Estimator: prior correlation length, mm (default: --turbulence-corr-mm).
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_f64)]
     pub(crate) fit_corr_mm: Option<f64>,
     /// Estimator: error of one correction move, 1 sigma per axis, um.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::non_negative_f64)]
     pub(crate) move_sigma_um: f64,
     /// `--bus sim`: run a datum of every robot first (the twin is always commissioned with a
     /// sequenced datum: its robots boot without one).

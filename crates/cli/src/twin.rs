@@ -10,6 +10,8 @@ use tessera_twin::BoardConfig;
 use tessera_twin::params::AxisParams;
 use tessera_twin::scenario::Bench;
 
+use crate::args;
+
 /// The `twin` subcommands.
 #[derive(Subcommand)]
 pub(crate) enum TwinCmd {
@@ -30,7 +32,7 @@ pub(crate) struct BoardOpts {
     #[arg(long, default_value = "orbray")]
     preset: String,
     /// Series choke per phase, mH (0 = none, as on the prototype).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::non_negative_f64)]
     choke_mh: f64,
     /// Seed of every random draw (part spread, noise, rotor offsets).
     #[arg(long, default_value_t = 1)]
@@ -74,10 +76,10 @@ pub(crate) struct DatumArgs {
     #[arg(long, value_enum, default_value = "alpha")]
     axis: AxisName,
     /// Start angle of the axis above its stop, degrees.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = args::finite_f64)]
     start_deg: f64,
     /// Longest virtual time to wait, seconds.
-    #[arg(long, default_value_t = 40.0)]
+    #[arg(long, default_value_t = 40.0, value_parser = args::positive_seconds)]
     limit_s: f64,
     /// Override the firmware's datum threshold (config_write over CAN), mA; e.g. 5000 to
     /// watch the whole stall and pole-slip trace without the detector stopping it.
@@ -97,7 +99,7 @@ pub(crate) struct PowerArgs {
     #[command(flatten)]
     board: BoardOpts,
     /// Virtual seconds per regime.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::positive_seconds)]
     seconds: f64,
 }
 
@@ -107,10 +109,10 @@ pub(crate) struct BusArgs {
     #[command(flatten)]
     board: BoardOpts,
     /// Virtual seconds of polling.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = args::positive_seconds)]
     seconds: f64,
     /// Probability that a frame is corrupted on the wire.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     corrupt: f64,
 }
 
@@ -133,10 +135,10 @@ pub(crate) struct BenchArgs {
     layout: BenchLayout,
     /// Virtual seconds to measure with every robot moving (the go-to accelerates for 0.1 s,
     /// then cruises at 30 deg/s for ~6 s).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::positive_seconds)]
     seconds: f64,
     /// Virtual milliseconds run after the go-to command before measuring.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = args::non_negative_f64)]
     settle_ms: f64,
     /// Parallel split of each tick.
     #[arg(long, value_enum, default_value = "auto")]

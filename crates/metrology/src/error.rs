@@ -54,6 +54,41 @@ pub enum MetrologyError {
         /// Search radius used to identify them.
         search_radius_mm: f64,
     },
+    /// Too few of the catalogued fiducials were identified for the image to be of this focal
+    /// plane: a transform fitted on them would invent every position.
+    #[error(
+        "only {identified} of the {catalogued} fiducials of the layout were identified in the image, \
+         at least {required} are required: the image shows no fiducials (back-illumination of the \
+         fiducials off?), or it is of another focal plane or camera pose; nothing was measured"
+    )]
+    FiducialsNotFound {
+        /// Fiducials identified and kept by the transform fit.
+        identified: usize,
+        /// Fiducials in the catalogue.
+        catalogued: usize,
+        /// The acceptance minimum.
+        required: usize,
+    },
+    /// The fiducials were found but do not sit where the catalogue puts them.
+    #[error(
+        "the fiducial transform residual is {rms_um:.1} um RMS over {fiducials} fiducials, beyond the \
+         bound of {bound_um:.1} um: the spots taken for fiducials are not where the layout puts them \
+         (wrong layout or catalogue, a moved camera, or not fiducials); nothing was measured"
+    )]
+    FiducialResidual {
+        /// RMS (2-D) of the kept residuals, um.
+        rms_um: f64,
+        /// The acceptance bound, um.
+        bound_um: f64,
+        /// Fiducials kept by the fit.
+        fiducials: usize,
+    },
+    /// The image was taken by a camera whose geometry is not the one the measurement assumes.
+    #[error(
+        "the image is from a camera of another geometry: {0}; measure it with the layout and camera \
+         options it was taken with"
+    )]
+    ForeignCamera(String),
     /// The fiducials do not constrain the requested transform terms (e.g. all on one side).
     #[error(
         "the fiducial distribution does not constrain the {model} transform (singular normal equations); lower the order"

@@ -10,7 +10,8 @@ use crate::background::{BackgroundConfig, BackgroundMap};
 use crate::camera::Camera;
 use crate::centroid::{CentroidConfig, NoiseModel, Spot, fit_spots};
 use crate::detect::{DetectConfig, SpotFlags, find_peaks};
-use crate::error::{MetrologyError, Result};
+use crate::detector::Detector;
+use crate::error::{MetrologyError, Result, check};
 use crate::fiducials::{FiducialConfig, FiducialRef, FiducialSolution, solve_fiducials};
 use crate::image::Image;
 use crate::matching::{MatchConfig, MatchKind, RobotExpectation, assign};
@@ -31,6 +32,76 @@ pub struct MeasureConfig {
     pub transform: TransformConfig,
     /// Spot-to-robot matching.
     pub matching: MatchConfig,
+    /// When the fiducials say the image cannot be measured.
+    pub acceptance: AcceptanceConfig,
+}
+
+/// The conditions under which the fiducials vouch for an image. A measurement is refused,
+/// never returned, when they fail: a transform fitted on a few spots that happen to lie near
+/// predicted fiducials (an image without fiducials, of another focal plane or camera) would
+/// otherwise map every fibre to a plausible-looking but invented position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AcceptanceConfig {
+    /// Fewest catalogued fiducials that must be identified and kept by the fit, as a
+    /// fraction of the catalogue. Half: a focal plane whose fiducials are lit shows them all
+    /// (they have a fibre-free keep-out ring), while stray spots near predicted fiducials in an
+    /// image without them pair with a few percent (32 of WST's 1,524 in a fibre-only image).
+    pub min_fiducial_fraction: f64,
+    /// Largest RMS (2-D) of the kept fiducials' residuals after the fit, mm. 25 um is about
+    /// twice the 2-D residual of the worst dome turbulence DESI reports (8 um per axis, Silber
+    /// et al. 2022) and ten times the twin's noise-only residual (2 um, BENCHMARKS.md, the WST
+    /// FVC figures); misidentified fiducials leave hundreds of um.
+    pub max_fiducial_rms_mm: f64,
+}
+
+impl Default for AcceptanceConfig {
+    fn default() -> Self {
+        AcceptanceConfig {
+            min_fiducial_fraction: 0.5,
+            max_fiducial_rms_mm: 0.025,
+        }
+    }
+}
+
+impl AcceptanceConfig {
+    /// Check the values are usable.
+    pub fn validate(&self) -> Result<()> {
+        check(
+            (0.0..=1.0).contains(&self.min_fiducial_fraction),
+            "acceptance.min_fiducial_fraction",
+            self.min_fiducial_fraction,
+            "a fraction in [0, 1]",
+        )?;
+        check(
+            self.max_fiducial_rms_mm.is_finite() && self.max_fiducial_rms_mm > 0.0,
+            "acceptance.max_fiducial_rms_mm",
+            self.max_fiducial_rms_mm,
+            "a positive length, mm",
+        )
+    }
+
+    /// Refuse a fiducial solution that does not vouch for the image.
+    pub fn check(&self, solution: &FiducialSolution) -> Result<()> {
+        let catalogued = solution.spot_of.len();
+        let identified = solution.spot_of.iter().filter(|s| s.is_some()).count();
+        let required = (self.min_fiducial_fraction * catalogued as f64).ceil() as usize;
+        if identified < required {
+            return Err(MetrologyError::FiducialsNotFound {
+                identified,
+                catalogued,
+                required,
+            });
+        }
+        let rms = solution.fit.rms_mm;
+        if !(rms <= self.max_fiducial_rms_mm) {
+            return Err(MetrologyError::FiducialResidual {
+                rms_um: rms * 1e3,
+                bound_um: self.max_fiducial_rms_mm * 1e3,
+                fiducials: identified,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// What the measurement is told about the focal plane.
@@ -225,30 +296,36 @@ impl Measurement {
     }
 }
 
-/// Measure an FVC image: background, spots, centroids, fiducial transform, robot positions.
-///
-/// `camera` is the nominal camera model (its optics seed the fiducial search; its detector is
-/// the noise model; call [`Camera::adopt_header`] first to take gain and read noise from the
-/// file).
-pub fn measure(
+/// The spots of an image, before anything is known about what they are.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectedSpots {
+    /// Every detected peak, fitted (sharp artefacts flagged and not fitted).
+    pub spots: Vec<Spot>,
+    /// Median background, ADU.
+    pub background_adu: f64,
+    /// Median background noise, ADU.
+    pub background_noise_adu: f64,
+    /// Background mesh, s.
+    pub background_s: f64,
+    /// Peak detection, s.
+    pub detection_s: f64,
+    /// Gaussian fits, s.
+    pub centroids_s: f64,
+}
+
+/// Find and centroid the spots of any image: background mesh, peaks above the threshold,
+/// Gaussian fits with their Cramer-Rao uncertainties in pixels. `detector` is the noise model
+/// (gain, read noise, bias, saturation) and `psf_sigma_px` the expected spot width; no layout
+/// or camera geometry is needed. Refuses an image with no spot that is not an artefact.
+pub fn detect_spots(
     image: &Image,
-    camera: &Camera,
-    request: &MeasureRequest<'_>,
+    detector: &Detector,
+    psf_sigma_px: f64,
     config: &MeasureConfig,
-) -> Result<Measurement> {
+) -> Result<DetectedSpots> {
+    detector.validate()?;
     let t0 = Instant::now();
-    camera.validate()?;
-    check_request(request)?;
-    let o = &camera.optics;
-    if image.width() != o.width_px || image.height() != o.height_px {
-        return Err(MetrologyError::ImageSizeMismatch {
-            width: image.width(),
-            height: image.height(),
-            expected_width: o.width_px,
-            expected_height: o.height_px,
-        });
-    }
-    let noise = NoiseModel::from_detector(&camera.detector);
+    let noise = NoiseModel::from_detector(detector);
     let background = BackgroundMap::estimate(image, &config.background)?;
     let t1 = Instant::now();
     let sat_limit = noise.saturation_adu
@@ -260,15 +337,82 @@ pub fn measure(
         });
     }
     let t2 = Instant::now();
-    let spots = fit_spots(
-        image,
-        &peaks,
-        camera.psf.sigma_px(),
-        &noise,
-        &config.centroid,
-    )?;
+    let spots = fit_spots(image, &peaks, psf_sigma_px, &noise, &config.centroid)?;
     let t3 = Instant::now();
-    let usable_px: Vec<Option<[f64; 2]>> = spots
+    Ok(DetectedSpots {
+        spots,
+        background_adu: background.median_level(),
+        background_noise_adu: background.median_noise(),
+        background_s: (t1 - t0).as_secs_f64(),
+        detection_s: (t2 - t1).as_secs_f64(),
+        centroids_s: (t3 - t2).as_secs_f64(),
+    })
+}
+
+/// Refuse an image whose field does not hold the focal plane's fiducials: fewer than the
+/// acceptance fraction of them project inside it through the camera model. This is an image
+/// from a camera of another geometry (another sensor, scale or pointing), or of another layout.
+pub fn check_field(
+    image: &Image,
+    camera: &Camera,
+    fiducials: &[FiducialRef],
+    acceptance: &AcceptanceConfig,
+) -> Result<()> {
+    let projector = camera.optics.projector();
+    let (w, h) = (image.width() as f64, image.height() as f64);
+    let inside = fiducials
+        .iter()
+        .map(|f| projector.focal_to_pixel(f.position_mm))
+        .filter(|p| p[0] >= 0.0 && p[1] >= 0.0 && p[0] < w && p[1] < h)
+        .count();
+    let required = (acceptance.min_fiducial_fraction * fiducials.len() as f64).ceil() as usize;
+    if inside < required {
+        let o = &camera.optics;
+        return Err(MetrologyError::ForeignCamera(format!(
+            "only {inside} of the {} fiducials fall inside this {} x {} px image at {} mm/px \
+             (a field of {:.1} x {:.1} mm), {required} are needed",
+            fiducials.len(),
+            image.width(),
+            image.height(),
+            o.pixel_scale_mm,
+            w * o.pixel_scale_mm,
+            h * o.pixel_scale_mm,
+        )));
+    }
+    Ok(())
+}
+
+/// Measure an FVC image: background, spots, centroids, fiducial transform, robot positions.
+///
+/// `camera` is the nominal camera model (its optics seed the fiducial search; its detector is
+/// the noise model; call [`Camera::adopt_header`] first to take gain and read noise from the
+/// file). The image is refused, not measured, when its field does not hold the fiducials
+/// ([`check_field`]) or the fiducials found do not vouch for the transform
+/// ([`AcceptanceConfig`]).
+pub fn measure(
+    image: &Image,
+    camera: &Camera,
+    request: &MeasureRequest<'_>,
+    config: &MeasureConfig,
+) -> Result<Measurement> {
+    let t0 = Instant::now();
+    camera.validate()?;
+    config.acceptance.validate()?;
+    check_request(request)?;
+    let o = &camera.optics;
+    if image.width() != o.width_px || image.height() != o.height_px {
+        return Err(MetrologyError::ImageSizeMismatch {
+            width: image.width(),
+            height: image.height(),
+            expected_width: o.width_px,
+            expected_height: o.height_px,
+        });
+    }
+    check_field(image, camera, &request.fiducials, &config.acceptance)?;
+    let detected = detect_spots(image, &camera.detector, camera.psf.sigma_px(), config)?;
+    let t3 = Instant::now();
+    let usable_px: Vec<Option<[f64; 2]>> = detected
+        .spots
         .iter()
         .map(|s| s.flags.usable().then_some(s.position_px))
         .collect();
@@ -279,7 +423,36 @@ pub fn measure(
         &config.fiducials,
         &config.transform,
     )?;
+    config.acceptance.check(&solution)?;
     let t4 = Instant::now();
+    let (robots, spots) = locate_robots(detected.spots, &usable_px, &solution, request, config)?;
+    let t5 = Instant::now();
+    let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();
+    Ok(Measurement {
+        robots,
+        spots,
+        background_adu: detected.background_adu,
+        background_noise_adu: detected.background_noise_adu,
+        fiducials: solution,
+        timings: StageTimings {
+            background_s: detected.background_s,
+            detection_s: detected.detection_s,
+            centroids_s: detected.centroids_s,
+            transform_s: secs(t3, t4),
+            matching_s: secs(t4, t5),
+            total_s: secs(t0, t5),
+        },
+    })
+}
+
+/// Map the spots through the transform, give each its role and match robots to them.
+fn locate_robots(
+    spots: Vec<Spot>,
+    usable_px: &[Option<[f64; 2]>],
+    solution: &FiducialSolution,
+    request: &MeasureRequest<'_>,
+    config: &MeasureConfig,
+) -> Result<(Vec<RobotMeasurement>, Vec<MeasuredSpot>)> {
     let transform = &solution.fit.transform;
     let spot_mm: Vec<Option<[f64; 2]>> = usable_px
         .par_iter()
@@ -340,7 +513,7 @@ pub fn measure(
             roles[s] = SpotRole::Robot(k);
         }
     }
-    let spots: Vec<MeasuredSpot> = spots
+    let spots = spots
         .into_iter()
         .zip(spot_mm)
         .zip(roles)
@@ -350,23 +523,7 @@ pub fn measure(
             role,
         })
         .collect();
-    let t5 = Instant::now();
-    let secs = |a: Instant, b: Instant| (b - a).as_secs_f64();
-    Ok(Measurement {
-        robots,
-        spots,
-        background_adu: background.median_level(),
-        background_noise_adu: background.median_noise(),
-        fiducials: solution,
-        timings: StageTimings {
-            background_s: secs(t0, t1),
-            detection_s: secs(t1, t2),
-            centroids_s: secs(t2, t3),
-            transform_s: secs(t3, t4),
-            matching_s: secs(t4, t5),
-            total_s: secs(t0, t5),
-        },
-    })
+    Ok((robots, spots))
 }
 
 fn check_request(request: &MeasureRequest<'_>) -> Result<()> {

@@ -49,34 +49,68 @@ pub fn logical_value(b: bool) -> String {
     header::fmt_logical(b)
 }
 
-/// Check a `DATE-OBS` value: `YYYY-MM-DD` or `YYYY-MM-DDThh:mm:ss[.s...]` (FITS 4.0 §9.1.1).
+/// Check a `DATE-OBS` value: `YYYY-MM-DD` or `YYYY-MM-DDThh:mm:ss[.s...]` (FITS 4.0 section
+/// 9.1.1, ISO 8601, UTC), and that it names a real instant: month 1-12, a day that month has
+/// (Gregorian leap years), hour 0-23, minute 0-59, second 0-60 (60 only for a leap second).
 pub fn validate_date_obs(s: &str) -> Result<(), MetrologyError> {
-    let b = s.as_bytes();
-    let digits =
-        |r: std::ops::Range<usize>| b.get(r).is_some_and(|d| d.iter().all(u8::is_ascii_digit));
-    let date_ok = b.len() >= 10
-        && digits(0..4)
-        && b[4] == b'-'
-        && digits(5..7)
-        && b[7] == b'-'
-        && digits(8..10);
-    let time_ok = b.len() == 10
-        || (b.len() >= 19
-            && b[10] == b'T'
-            && digits(11..13)
-            && b[13] == b':'
-            && digits(14..16)
-            && b[16] == b':'
-            && digits(17..19)
-            && (b.len() == 19 || (b[19] == b'.' && b.len() > 20 && digits(20..b.len()))));
-    if date_ok && time_ok {
-        Ok(())
-    } else {
+    date_obs_problem(s).map_or(Ok(()), |why| {
         Err(MetrologyError::Fits(FitsError::BadValue {
             keyword: "DATE-OBS".into(),
             value: s.to_string(),
-            message: "expected ISO 8601 'YYYY-MM-DD' or 'YYYY-MM-DDThh:mm:ss[.sss]' (UTC)".into(),
+            message: why,
         }))
+    })
+}
+
+/// What is wrong with a `DATE-OBS` value, if anything.
+fn date_obs_problem(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let field = |r: std::ops::Range<usize>| -> Option<u32> {
+        let d = b.get(r)?;
+        if d.iter().all(u8::is_ascii_digit) {
+            std::str::from_utf8(d).ok()?.parse().ok()
+        } else {
+            None
+        }
+    };
+    let shape = "expected ISO 8601 'YYYY-MM-DD' or 'YYYY-MM-DDThh:mm:ss[.sss]' (UTC)";
+    let separators = b.len() >= 10 && b[4] == b'-' && b[7] == b'-';
+    let (Some(year), Some(month), Some(day)) = (field(0..4), field(5..7), field(8..10)) else {
+        return Some(shape.into());
+    };
+    if !separators {
+        return Some(shape.into());
+    }
+    let time = if b.len() == 10 {
+        None
+    } else {
+        let fraction_ok = b.len() == 19
+            || (b.len() > 20 && b[19] == b'.' && b[20..].iter().all(u8::is_ascii_digit));
+        let shaped =
+            b.len() >= 19 && b[10] == b'T' && b[13] == b':' && b[16] == b':' && fraction_ok;
+        match (shaped, field(11..13), field(14..16), field(17..19)) {
+            (true, Some(h), Some(m), Some(sec)) => Some((h, m, sec)),
+            _ => return Some(shape.into()),
+        }
+    };
+    let leap = (year % 4 == 0 && year % 100 != 0) || year % 400 == 0;
+    let days = match month {
+        1 | 3 | 5 | 7 | 8 | 10 | 12 => 31,
+        4 | 6 | 9 | 11 => 30,
+        2 if leap => 29,
+        2 => 28,
+        _ => return Some(format!("month {month} does not exist (1-12)")),
+    };
+    if day == 0 || day > days {
+        return Some(format!(
+            "day {day} does not exist in {year}-{month:02} (1-{days})"
+        ));
+    }
+    match time {
+        Some((h, _, _)) if h > 23 => Some(format!("hour {h} does not exist (0-23)")),
+        Some((_, m, _)) if m > 59 => Some(format!("minute {m} does not exist (0-59)")),
+        Some((_, _, sec)) if sec > 60 => Some(format!("second {sec} does not exist (0-60)")),
+        _ => None,
     }
 }
 
@@ -245,7 +279,7 @@ fn decode(bytes: &[u8]) -> Result<Image, FitsError> {
         let bitpix = hdu.required_integer("BITPIX")?;
         let data_bytes = data_size(&hdu, bitpix, &dims)?;
         let is_image = index == 0 || hdu.text("XTENSION").as_deref() == Some("IMAGE");
-        if is_image && !dims.is_empty() && dims.iter().product::<usize>() > 0 {
+        if is_image && !dims.is_empty() && dims.iter().all(|&d| d > 0) {
             return image_from_hdu(bytes, &hdu, bitpix, &dims, data_bytes);
         }
         if hdu.logical("ZIMAGE") == Some(true) {
@@ -253,7 +287,11 @@ fn decode(bytes: &[u8]) -> Result<Image, FitsError> {
                 "the image is tile-compressed (fpack, ZIMAGE = T); decompress it with funpack first".into(),
             ));
         }
-        let next = hdu.end_offset + data_bytes.div_ceil(BLOCK) * BLOCK;
+        let next = data_bytes
+            .div_ceil(BLOCK)
+            .checked_mul(BLOCK)
+            .and_then(|d| d.checked_add(hdu.end_offset))
+            .unwrap_or(usize::MAX);
         if next >= bytes.len() {
             return Err(FitsError::Unsupported(format!(
                 "no image found: the primary HDU is empty and none of the {index} extension(s) is a non-empty IMAGE"
@@ -296,10 +334,30 @@ fn data_size(h: &Header, bitpix: i64, dims: &[usize]) -> Result<usize, FitsError
     if dims.is_empty() {
         return Ok(0);
     }
-    let pcount = h.integer("PCOUNT")?.unwrap_or(0).max(0) as usize;
-    let gcount = h.integer("GCOUNT")?.unwrap_or(1).max(1) as usize;
-    let n: usize = dims.iter().product();
-    Ok((bitpix.unsigned_abs() as usize / 8) * gcount * (pcount + n))
+    let count = |key: &str, default: i64, min: i64| -> Result<usize, FitsError> {
+        let v = h.integer(key)?.unwrap_or(default);
+        if v < min {
+            return Err(h.bad(key, &format!("must be {min} or more")));
+        }
+        usize::try_from(v).map_err(|_| h.bad(key, "does not fit this machine's address space"))
+    };
+    let pcount = count("PCOUNT", 0, 0)?;
+    let gcount = count("GCOUNT", 1, 1)?;
+    let too_big = || {
+        FitsError::Unsupported(format!(
+            "the header announces a data unit of {dims:?} values x GCOUNT {gcount} + PCOUNT {pcount} \
+             at {} bits each, more bytes than any file can hold; the header is damaged",
+            bitpix.unsigned_abs()
+        ))
+    };
+    let n = dims
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .ok_or_else(too_big)?;
+    n.checked_add(pcount)
+        .and_then(|v| v.checked_mul(gcount))
+        .and_then(|v| v.checked_mul(bitpix.unsigned_abs() as usize / 8))
+        .ok_or_else(too_big)
 }
 
 fn image_from_hdu(
@@ -403,6 +461,11 @@ fn meta_from_header(h: &Header) -> Result<ImageMeta, FitsError> {
         }
     }
     let date_obs = h.text("DATE-OBS");
+    if let Some(d) = &date_obs
+        && let Some(why) = date_obs_problem(d)
+    {
+        return Err(h.bad("DATE-OBS", &why));
+    }
     Ok(ImageMeta {
         exposure_s: first(&["EXPTIME", "EXPOSURE"])?,
         gain_e_per_adu: first(&["GAIN", "EGAIN"])?,

@@ -166,3 +166,110 @@ fn image_in_first_extension_is_found() {
     let m = decode_fits(&bytes[..2880]).unwrap_err().to_string();
     assert!(m.contains("no image"), "{m}");
 }
+
+/// A primary HDU without data followed by one extension with the given cards (no data).
+fn with_extension(cards: &[(&str, String)]) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    let mut end = [b' '; 80];
+    end[..3].copy_from_slice(b"END");
+    for (k, v) in [
+        ("SIMPLE", header::fmt_logical(true)),
+        ("BITPIX", header::fmt_integer(8)),
+        ("NAXIS", header::fmt_integer(0)),
+    ] {
+        bytes.extend_from_slice(&header::format_card(k, &v, ""));
+    }
+    bytes.extend_from_slice(&end);
+    bytes.resize(2880, b' ');
+    for (k, v) in cards {
+        bytes.extend_from_slice(&header::format_card(k, v, ""));
+    }
+    bytes.extend_from_slice(&end);
+    bytes.resize(2 * 2880, b' ');
+    bytes
+}
+
+#[test]
+fn huge_counts_are_errors_not_overflows() {
+    let int = header::fmt_integer;
+    for (xtension, naxis1, gcount) in [
+        ("IMAGE", 100, i64::MAX),
+        ("BINTABLE", 100, i64::MAX),
+        ("IMAGE", i64::MAX, 2),
+        ("BINTABLE", i64::MAX / 2, 1),
+    ] {
+        let bytes = with_extension(&[
+            ("XTENSION", header::fmt_text(xtension)),
+            ("BITPIX", int(16)),
+            ("NAXIS", int(2)),
+            ("NAXIS1", int(naxis1)),
+            ("NAXIS2", int(4)),
+            ("PCOUNT", int(0)),
+            ("GCOUNT", int(gcount)),
+        ]);
+        let m = decode_fits(&bytes).unwrap_err().to_string();
+        assert!(
+            m.contains("damaged") || m.contains("truncated") || m.contains("no image"),
+            "{xtension} {naxis1} {gcount}: {m}"
+        );
+    }
+    let bytes = with_extension(&[
+        ("XTENSION", header::fmt_text("IMAGE")),
+        ("BITPIX", int(16)),
+        ("NAXIS", int(2)),
+        ("NAXIS1", int(2)),
+        ("NAXIS2", int(2)),
+        ("GCOUNT", int(0)),
+    ]);
+    let m = decode_fits(&bytes).unwrap_err().to_string();
+    assert!(m.contains("GCOUNT") && m.contains("1 or more"), "{m}");
+}
+
+#[test]
+fn impossible_dates_are_refused_on_write_and_read() {
+    for bad in [
+        "2026-13-01",
+        "2026-00-10",
+        "2026-02-29",
+        "2100-02-29",
+        "2026-04-31",
+        "2026-01-00",
+        "2026-01-01T24:00:00",
+        "2026-01-01T12:60:00",
+        "2026-01-01T12:00:61",
+        "2026-01-01T12:00:00.",
+        "2026-01-01T1",
+        "2026-1-01",
+    ] {
+        let e = validate_date_obs(bad).unwrap_err().to_string();
+        assert!(e.contains("DATE-OBS"), "{bad}: {e}");
+        let mut img = sample();
+        img.meta.date_obs = Some(bad.into());
+        assert!(
+            encode_fits(&img, FitsFormat::UInt16).is_err(),
+            "{bad} written"
+        );
+    }
+    for good in [
+        "2000-02-29",
+        "2024-02-29",
+        "2016-12-31T23:59:60",
+        "2026-06-30T00:00:00.5",
+    ] {
+        assert!(validate_date_obs(good).is_ok(), "{good}");
+    }
+    // A file written by another program with an impossible date is refused on read.
+    let good = encode_fits(&sample(), FitsFormat::UInt16).unwrap();
+    let mut bytes = good.clone();
+    let at = good
+        .chunks(80)
+        .position(|c| c.starts_with(b"DATE-OBS"))
+        .unwrap();
+    bytes[at * 80..(at + 1) * 80].copy_from_slice(&header::format_card(
+        "DATE-OBS",
+        &header::fmt_text("2031-02-30"),
+        "",
+    ));
+    let m = decode_fits(&bytes).unwrap_err().to_string();
+    assert!(m.contains("DATE-OBS") && m.contains("day 30"), "{m}");
+}
