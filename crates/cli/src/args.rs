@@ -8,6 +8,7 @@
 use std::fmt::Display;
 use std::str::FromStr;
 
+use tessera_protocol::ConfigKey;
 use tessera_protocol::trajectory::TRAJECTORY_SLOTS;
 
 /// A number that clap hands us as text, parsed as `f64` with a readable error.
@@ -119,6 +120,16 @@ where
     }
 }
 
+/// A value for a configuration key, checked against the range the protocol declares for it
+/// (the firmware refuses the same values).
+pub(crate) fn config_value(key: ConfigKey, s: &str) -> Result<i32, String> {
+    let v: i32 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a whole number ({})", key.unit()))?;
+    key.validate(v).map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -163,6 +174,14 @@ mod tests {
         assert!(e.contains("does not exist"), "{e}");
         assert!(slot("-1").is_err());
         assert!(slot("300").is_err());
+    }
+
+    #[test]
+    fn config_values_follow_the_protocol_range() {
+        assert!(config_value(ConfigKey::MaxSpeed, "0").is_err());
+        assert_eq!(config_value(ConfigKey::MaxSpeed, "3000"), Ok(3000));
+        let e = config_value(ConfigKey::BrownoutMv, "5000").unwrap_err();
+        assert!(e.contains("1700 to 3600"), "{e}");
     }
 
     #[test]

@@ -83,14 +83,19 @@ pub(crate) struct DatumArgs {
     limit_s: f64,
     /// Override the firmware's datum threshold (config_write over CAN), mA; e.g. 5000 to
     /// watch the whole stall and pole-slip trace without the detector stopping it.
-    #[arg(long)]
-    datum_threshold_ma: Option<u16>,
+    #[arg(long, value_parser = datum_threshold_ma)]
+    datum_threshold_ma: Option<i32>,
     /// CSV output.
     #[arg(long, default_value = "datum_trace.csv")]
     csv: String,
     /// SVG output.
     #[arg(long, default_value = "datum_trace.svg")]
     svg: String,
+}
+
+/// `--datum-threshold-ma`: the protocol's range of the key it writes.
+fn datum_threshold_ma(s: &str) -> Result<i32, String> {
+    args::config_value(ConfigKey::DatumThresholdMa, s)
 }
 
 /// `twin power`.
@@ -201,7 +206,7 @@ fn datum(a: DatumArgs) -> Result<()> {
             Request::ConfigWrite {
                 key: ConfigKey::DatumThresholdMa,
                 axis: axis_sel,
-                value: i32::from(th),
+                value: th,
             },
         )?;
     }

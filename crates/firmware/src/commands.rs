@@ -434,6 +434,8 @@ impl Positioner {
         if self.busy() {
             return Err(ReplyCode::WrongState);
         }
+        // The protocol states each key's range once; the host checks it before sending.
+        key.validate(v).map_err(|_| ReplyCode::OutOfRange)?;
         let mut cfg = self.config;
         let u16v = || u16::try_from(v).map_err(|_| ReplyCode::OutOfRange);
         if key.per_axis() {

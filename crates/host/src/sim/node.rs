@@ -467,6 +467,9 @@ impl VirtualPositioner {
                 if key.per_axis() == (axis == AxisSel::Node) {
                     return self.reject(t, h, ReplyCode::BadPayload, out);
                 }
+                if key.validate(value).is_err() {
+                    return self.reject(t, h, ReplyCode::OutOfRange, out);
+                }
                 self.config.insert((key.to_u8(), axis.to_u8()), value);
                 self.config_unsaved = true;
                 self.reply(h, ReplyCode::Ok, Reply::Ack, out);

@@ -191,6 +191,136 @@ impl ConfigKey {
     }
 }
 
+/// The values a configuration key accepts, inclusive, in the key's wire unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConfigRange {
+    /// Smallest accepted value.
+    pub min: i32,
+    /// Largest accepted value.
+    pub max: i32,
+}
+
+impl ConfigRange {
+    /// Whether `value` is inside.
+    pub const fn contains(self, value: i32) -> bool {
+        value >= self.min && value <= self.max
+    }
+}
+
+/// A configuration value outside its key's [`ConfigRange`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConfigRangeError {
+    /// The key.
+    pub key: ConfigKey,
+    /// The refused value.
+    pub value: i32,
+    /// The accepted range.
+    pub range: ConfigRange,
+}
+
+impl fmt::Display for ConfigRangeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} = {} is out of range: it must be {} to {} ({})",
+            self.key,
+            self.value,
+            self.range.min,
+            self.range.max,
+            self.key.unit()
+        )
+    }
+}
+
+/// Joint-angle units per degree (see [`crate::units::JointAngle`]), for the ranges below.
+const DEG: i32 = crate::units::ANGLE_UNITS_PER_DEG;
+/// Largest phase current the half-bridge can drive, mA: the DRV8316's 8 A peak rating
+/// (TI DRV8316 datasheet, "8-A peak").
+const BRIDGE_PEAK_MA: i32 = 8_000;
+
+impl ConfigKey {
+    /// The unit of the key's value, for messages.
+    pub const fn unit(self) -> &'static str {
+        match self {
+            Self::GearRatioMilli => "gear ratio x 1000",
+            Self::PolePairs | Self::CollisionTicks | Self::LowPowerTickDivider => "count",
+            Self::PhaseResistanceMilliohm => "milliohm",
+            Self::DriveCurrentMa
+            | Self::HoldCurrentMa
+            | Self::CollisionThresholdMa
+            | Self::DatumCurrentMa
+            | Self::DatumThresholdMa => "mA",
+            Self::MaxSpeed | Self::DatumSpeed => "0.01 deg/s",
+            Self::MaxAccel => "0.1 deg/s^2",
+            Self::DatumTravel
+            | Self::JointMin
+            | Self::JointMax
+            | Self::Backlash
+            | Self::DatumBackoff => "joint-angle units, 2000 per degree",
+            Self::AlphaHs0 | Self::DatumPeakLead => "0.01 electrical degrees",
+            Self::Modulation => "0 space-vector, 1 sinusoidal",
+            Self::OverTemperatureC => "degC",
+            Self::CurrentScaleUaPerCount => "microampere per ADC count",
+            Self::CurrentOffsetCounts => "ADC counts",
+            Self::BrownoutMv => "mV",
+            Self::BootWindowMs => "ms",
+            Self::CurrentFilterShift => "shift, 0 = no filter",
+        }
+    }
+
+    /// The values the key accepts. The single statement of each range: the firmware refuses a
+    /// write outside it and the host refuses to send one. Where the firmware's own
+    /// configuration check is stricter or the same, the range repeats it (gear ratio 1-10,000,
+    /// pole pairs 1-16, phase resistance 0.01-1,000 ohm, speeds up to 655 deg/s, acceleration
+    /// up to 6,553.5 deg/s^2, datum travel up to 720 deg, backlash up to 10 deg, brown-out
+    /// 1.7-3.6 V: the STM32G4's supply range, DS12589).
+    pub const fn range(self) -> ConfigRange {
+        let (min, max) = match self {
+            Self::GearRatioMilli => (1_000, 10_000_000),
+            Self::PolePairs => (1, 16),
+            Self::PhaseResistanceMilliohm => (11, 999_999),
+            Self::DriveCurrentMa | Self::DatumCurrentMa => (1, BRIDGE_PEAK_MA),
+            Self::HoldCurrentMa => (0, BRIDGE_PEAK_MA),
+            Self::CollisionThresholdMa | Self::DatumThresholdMa => (1, BRIDGE_PEAK_MA),
+            Self::MaxSpeed | Self::DatumSpeed => (1, 65_500),
+            Self::MaxAccel => (1, 65_535),
+            Self::CollisionTicks => (1, u16::MAX as i32),
+            Self::DatumTravel => (1, 720 * DEG),
+            // Electrical angles: one turn either way.
+            Self::AlphaHs0 => (-36_000, 36_000),
+            Self::DatumPeakLead => (-35_999, 35_999),
+            Self::JointMin | Self::JointMax => (-720 * DEG, 720 * DEG),
+            Self::Modulation => (0, 1),
+            // STM32G4 operating junction range -40..125 degC (DS12589).
+            Self::OverTemperatureC => (-40, 125),
+            Self::Backlash => (0, 10 * DEG),
+            Self::CurrentScaleUaPerCount => (1, 99_999),
+            // 12-bit ADC: an offset beyond full scale is a wiring fault, not a calibration.
+            Self::CurrentOffsetCounts => (-4_095, 4_095),
+            Self::LowPowerTickDivider => (0, u8::MAX as i32),
+            Self::BrownoutMv => (1_700, 3_600),
+            Self::BootWindowMs => (0, u16::MAX as i32),
+            Self::DatumBackoff => (0, 360 * DEG),
+            Self::CurrentFilterShift => (0, 8),
+        };
+        ConfigRange { min, max }
+    }
+
+    /// `value` if the key accepts it, else the error that says the range.
+    pub const fn validate(self, value: i32) -> Result<i32, ConfigRangeError> {
+        let range = self.range();
+        if range.contains(value) {
+            Ok(value)
+        } else {
+            Err(ConfigRangeError {
+                key: self,
+                value,
+                range,
+            })
+        }
+    }
+}
+
 wire_enum! {
     /// Pages of the identify reply (a 96-bit UID does not fit one frame).
     IdentifyPage {
@@ -254,5 +384,31 @@ wire_enum! {
         Application = 0,
         /// The bootloader.
         Bootloader = 1,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_key_has_a_non_empty_range_and_refuses_outside_it() {
+        for &k in ConfigKey::ALL {
+            let r = k.range();
+            assert!(r.min <= r.max, "{k}");
+            assert_eq!(k.validate(r.min), Ok(r.min));
+            assert_eq!(k.validate(r.max), Ok(r.max));
+            assert!(k.validate(r.max.saturating_add(1)).is_err() || r.max == i32::MAX);
+            assert!(k.validate(r.min.saturating_sub(1)).is_err() || r.min == i32::MIN);
+        }
+    }
+
+    #[test]
+    fn a_zero_speed_is_refused_with_its_range() {
+        let e = ConfigKey::MaxSpeed.validate(0).unwrap_err();
+        assert_eq!(
+            std::format!("{e}"),
+            "MaxSpeed = 0 is out of range: it must be 1 to 65500 (0.01 deg/s)"
+        );
     }
 }
