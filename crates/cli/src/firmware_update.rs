@@ -6,7 +6,9 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use tessera_host::fleet::update::{UpdateOptions, UpdateProgress, pack_image, synthetic_body};
+use tessera_host::fleet::update::{
+    UpdateError, UpdateOptions, UpdateProgress, UpdateReport, pack_image, synthetic_body,
+};
 use tessera_protocol::FirmwareVersion;
 
 use crate::host_bus::BusArgs;
@@ -91,10 +93,31 @@ pub(crate) fn update(a: UpdateArgs) -> Result<()> {
         ..UpdateOptions::default()
     };
     let progress = Bars { bars };
-    let rep = fp.update_firmware(&image, &opts, &progress)?;
+    let result = fp.update_firmware(&image, &opts, &progress);
     for b in &progress.bars {
         b.finish();
     }
+    match result {
+        Ok(rep) => {
+            print_report(&rep);
+            outcome(&rep)
+        }
+        Err(UpdateError::Interrupted {
+            chunks_sent,
+            report,
+        }) => {
+            print_report(&report);
+            bail!(
+                "update interrupted after {chunks_sent} chunks; run the same update again to \
+                 resume (the nodes keep what they received)"
+            )
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Prints the per-segment table and every failed node.
+fn print_report(rep: &UpdateReport) {
     println!(
         "image {} bytes ({} chunks), version {}, session {}",
         rep.image_len,
@@ -127,15 +150,31 @@ pub(crate) fn update(a: UpdateArgs) -> Result<()> {
         rep.verified(),
         rep.failed()
     );
-    for s in &rep.segments {
-        for (n, why) in s.failed.iter().take(20) {
-            println!("  failed s{}.{n}: {why}", s.segment);
-        }
+    let failed: Vec<(u16, &(tessera_protocol::NodeId, String))> = rep
+        .segments
+        .iter()
+        .flat_map(|s| s.failed.iter().map(move |f| (s.segment, f)))
+        .collect();
+    for (seg, (n, why)) in failed.iter().take(40) {
+        println!("  failed s{seg}.{n}: {why}");
     }
+    if failed.len() > 40 {
+        println!("  ... {} more", failed.len() - 40);
+    }
+}
+
+/// An error if any node failed, saying whether every failed node still runs an application.
+fn outcome(rep: &UpdateReport) -> Result<()> {
     if rep.failed() > 0 {
+        let stranded = rep.stranded();
         bail!(
-            "{} node(s) not updated (listed above); every other node verified",
-            rep.failed()
+            "{} node(s) not updated (listed above, each with where it ended); {}",
+            rep.failed(),
+            if stranded == 0 {
+                "every one of them runs its previous application".to_owned()
+            } else {
+                format!("{stranded} of them are not known to run an application")
+            }
         );
     }
     Ok(())

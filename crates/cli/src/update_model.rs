@@ -31,7 +31,8 @@ use tessera_protocol::{
 
 /// Paper ("Scalability"): about 45 minutes to update about 1,500 boards over CAN.
 const PAPER_FOCAL_PLANE_S: f64 = 45.0 * 60.0;
-/// Issue 4's goals: broadcast within 1.3x of the raw limit; a WST focal plane under 10 s.
+/// The broadcast update's design goals: bus time within 1.3x of the raw limit (every chunk
+/// frame once); a WST focal plane updated in under 10 s of bus time.
 const GOAL_RATIO: f64 = 1.3;
 const GOAL_FOCAL_PLANE_S: f64 = 10.0;
 /// The driver holds at most a full segment.
@@ -44,9 +45,10 @@ pub(crate) struct UpdateModelArgs {
     /// Nodes on the segment (paper: at most 756 = 12 modules x 3 boards x 21).
     #[arg(long, default_value_t = 756)]
     nodes: u16,
-    /// Image size in KiB, header included (issue 4's goal: <= 48 KB).
-    #[arg(long, default_value_t = 48)]
-    image_kib: u32,
+    /// Image size in bytes, header included (default: the largest image the application slot
+    /// holds, `tessera_firmware::layout::APPLICATION_IMAGE_MAX`).
+    #[arg(long)]
+    image_bytes: Option<u32>,
     /// Segments updated in parallel, each on its own bus (WST: ~32,000 positioners = 40).
     #[arg(long, default_value_t = 40)]
     segments: u32,
@@ -265,7 +267,8 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
     if a.segments == 0 {
         bail!("--segments must be at least 1");
     }
-    let image = make_image(a.image_kib as usize * 1024, a.seed).context("--image-kib")?;
+    let len = a.image_bytes.unwrap_or(layout::APPLICATION_IMAGE_MAX);
+    let image = make_image(len as usize, a.seed).context("--image-bytes")?;
     let ids: Vec<NodeId> = NodeId::all().take(usize::from(a.nodes)).collect();
     let m = model(&image, &ids)?;
     let raw_s = secs(m.raw_bits);

@@ -1,5 +1,9 @@
 //! `tessera firmware update IMAGE`: the bootloader's broadcast update, on every segment at once.
 //!
+//! Before anything is sent, the image is checked as a bootloader would check it (header and
+//! body CRCs, size against the application slot, link address; [`check_image`]): an image
+//! that no node could accept never takes a node out of its application.
+//!
 //! Per segment:
 //! 1. identify every node (program, version, hardware id); nodes already running this image
 //!    are left alone, nodes of other hardware are refused by the host before anything is sent;
@@ -10,47 +14,47 @@
 //! 4. ask every node what it lacks (one broadcast query, then per-node queries for the runs of
 //!    nodes that lack something), re-send the union of the missing chunks; repeat;
 //! 5. `update_end`: each node verifies the CRC-32 and reports; then `boot_application` and a
-//!    final identify checks that every node runs the new version.
+//!    final identify checks that every node runs the new version;
+//! 6. every node taken out of its application that does not run the new image is sent
+//!    `boot_application`, which cancels its session and starts the application still in its
+//!    slot (the image is staged beside it, so a failed update leaves it intact); the report
+//!    lists each such node with what went wrong and where it ended.
 //!
 //! Resumption: the session number is derived from the image CRC, so re-running the same
 //! update announces the same session; a node that still holds the session keeps its chunks
 //! and the host re-sends only what is missing (the protocol's `update_query_missing`).
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use tessera_protocol::image::{ImageHeader, parse_image};
+use tessera_protocol::image::ImageHeader;
 use tessera_protocol::timing::{BITRATE, frame_duration_ns};
-use tessera_protocol::{
-    Address, IdentifyPage, Identity, Message, NodeId, Program, Reply, ReplyCode, Request,
-    UpdateState,
-};
+use tessera_protocol::{Address, IdentifyPage, Identity, NodeId, Program, Reply, Request};
 
 use super::FocalPlane;
 
+mod check;
+mod finish;
 mod image;
+mod transfer;
 mod types;
 
 use crate::engine::{CommandError, SegmentEngine};
 use crate::transport::Transport;
+pub use check::check_image;
 pub use image::{pack_image, synthetic_body};
+use transfer::{Transfer, chunk_frame};
 pub use types::{
     NoProgress, SegmentUpdate, UpdateError, UpdateOptions, UpdateProgress, UpdateReport,
 };
 
-fn chunk_frame(session: u8, i: usize, image: &[u8]) -> Option<tessera_protocol::Frame> {
-    let mut d = [0xFFu8; 8];
-    let src = image.get(i * 8..(i * 8 + 8).min(image.len()))?;
-    d[..src.len()].copy_from_slice(src);
-    Message::update_data(session, u16::try_from(i).ok()?, d)
-        .ok()
-        .map(|m| m.to_frame())
-}
-
+/// What every step of one update shares.
 struct Ctx<'a> {
     image: &'a [u8],
     header: ImageHeader,
+    /// CRC-32 of the whole image (what `update_begin` announces and `update_end` checks).
+    crc: u32,
     session: u8,
     chunks: usize,
     opts: &'a UpdateOptions,
@@ -81,212 +85,14 @@ fn identify<T: Transport>(
         .collect())
 }
 
-/// Longest wait for the nodes to come back running the application after `BootApplication`:
-/// the bootloader copies the staged image into the application slot (23 page erases of up to
-/// 24.5 ms and ~5,800 double-word writes of ~82 us for a full slot, STM32G4 datasheet DS12589,
-/// ~1.05 s; the twin's flash model times them so), checks its CRC-32 and starts it. 3 s.
-const BOOT_WAIT: Duration = Duration::from_secs(3);
-
-/// Streams `list` of chunks, paced; returns false if aborted.
-fn stream<T: Transport>(
+/// Step 1: which nodes to update. Nodes that do not answer or are of other hardware are
+/// listed as failed (nothing is sent to them), nodes that run this version are up to date.
+fn select<T: Transport>(
     e: &mut SegmentEngine<T>,
-    ctx: &Ctx<'_>,
-    list: &[usize],
-    sent: &mut u64,
-) -> Result<bool, CommandError> {
-    let total = list.len() as u64;
-    let mut done = 0u64;
-    let start = e.now();
-    let mut queued_ns = 0u64;
-    for batch in list.chunks(ctx.opts.batch.max(1)) {
-        if ctx.aborted() {
-            return Ok(false);
-        }
-        let before = queued_ns;
-        let mut ns = 0u64;
-        for &i in batch {
-            let Some(f) = chunk_frame(ctx.session, i, ctx.image) else {
-                continue;
-            };
-            ns += frame_duration_ns(&f, BITRATE);
-            e.send_data(&f).map_err(|source| CommandError::Transport {
-                target: crate::engine::Target {
-                    segment: e.segment,
-                    address: Address::Segment,
-                },
-                command: tessera_protocol::CommandCode::UpdateData,
-                source,
-            })?;
-            *sent += 1;
-        }
-        done += batch.len() as u64;
-        queued_ns += ns;
-        // Pace on the schedule of a bus that carried every chunk back to back: wait until the
-        // batches before this one would be on the wire, so about one batch stays queued (the
-        // bus never idles, no adapter queue overflows, a query sent later is not stuck behind
-        // a long backlog).
-        let _ = e.wait_until(start + Duration::from_nanos(before));
-        ctx.progress.chunks(e.segment, done, total);
-    }
-    let _ = e.wait_until(start + Duration::from_nanos(queued_ns));
-    Ok(true)
-}
-
-/// What a round of queries found: the union of missing chunks, the nodes that lack some,
-/// the nodes that failed (with the reason) and the nodes that lost the session.
-type Missing = (
-    BTreeSet<usize>,
-    Vec<NodeId>,
-    Vec<(NodeId, String)>,
-    Vec<NodeId>,
-);
-
-/// Missing chunks of the nodes in `pending`, by query; nodes with a session problem are
-/// returned in the second list with their reason.
-fn missing<T: Transport>(
-    e: &mut SegmentEngine<T>,
-    ctx: &Ctx<'_>,
-    pending: &[NodeId],
-    all: bool,
-) -> Result<Missing, CommandError> {
-    let q = Request::UpdateQueryMissing { from_chunk: 0 };
-    let g = if all {
-        e.broadcast(Address::Segment, q, pending)?
-    } else {
-        // A few nodes: ask each, not the whole segment.
-        let reqs: Vec<(NodeId, Request)> = pending.iter().map(|n| (*n, q)).collect();
-        let mut g = crate::engine::GroupResult::default();
-        for (n, r) in pending.iter().zip(e.request_many(&reqs)) {
-            match r {
-                Ok(a) => {
-                    g.answers.insert(*n, a);
-                }
-                Err(_) => g.missing.push(*n),
-            }
-        }
-        g
-    };
-    let mut union = BTreeSet::new();
-    let mut lacking = Vec::new();
-    let mut failed = Vec::new();
-    let mut restart = Vec::new();
-    for n in &g.missing {
-        failed.push((*n, "no answer to update_query_missing".to_owned()));
-    }
-    for (n, a) in &g.answers {
-        let Reply::UpdateProgress(p) = a.reply else {
-            failed.push((*n, format!("unexpected answer {:?} ({})", a.reply, a.code)));
-            continue;
-        };
-        match (p.state, a.code) {
-            (UpdateState::Refused, code) => {
-                failed.push((*n, format!("image refused by the node: {code}")))
-            }
-            (UpdateState::Idle, _) => restart.push(*n),
-            _ if p.session != ctx.session => restart.push(*n),
-            _ if p.missing == 0 => {}
-            _ if usize::from(p.missing) >= ctx.chunks => {
-                union.extend(0..ctx.chunks);
-                lacking.push(*n);
-            }
-            _ => {
-                lacking.push(*n);
-                let mut from = 0usize;
-                let (mut next, mut run) = (p.next_missing, p.run_len);
-                for _ in 0..256 {
-                    if next == 0xFFFF || usize::from(next) >= ctx.chunks {
-                        break;
-                    }
-                    let s = usize::from(next);
-                    union.extend(s..(s + usize::from(run.max(1))).min(ctx.chunks));
-                    from = s + usize::from(run.max(1));
-                    if from >= ctx.chunks {
-                        break;
-                    }
-                    let q = e.request_ok(
-                        *n,
-                        Request::UpdateQueryMissing {
-                            from_chunk: from as u16,
-                        },
-                    );
-                    match q {
-                        Ok(Reply::UpdateProgress(p2)) => {
-                            next = p2.next_missing;
-                            run = p2.run_len;
-                        }
-                        _ => break,
-                    }
-                }
-                let _ = from;
-            }
-        }
-    }
-    Ok((union, lacking, failed, restart))
-}
-
-fn begin<T: Transport>(
-    e: &mut SegmentEngine<T>,
-    ctx: &Ctx<'_>,
     nodes: &[NodeId],
+    ctx: &Ctx<'_>,
     out: &mut SegmentUpdate,
 ) -> Result<Vec<NodeId>, CommandError> {
-    let req = Request::UpdateBegin {
-        session: ctx.session,
-        image_len: ctx.image.len() as u32,
-        image_crc32: tessera_protocol::crc::crc32(ctx.image),
-    };
-    let g = e.broadcast(Address::Segment, req, nodes)?;
-    let mut ok = Vec::new();
-    for n in nodes {
-        match g.answers.get(n) {
-            Some(a) if a.code.is_ok() => ok.push(*n),
-            Some(a) => out
-                .failed
-                .push((*n, format!("update_begin refused: {}", a.code))),
-            None => out.failed.push((*n, "no answer to update_begin".into())),
-        }
-    }
-    // The header first: each node checks it, then erases the pages the image needs.
-    let header: Vec<usize> = (0..tessera_protocol::image::IMAGE_HEADER_LEN / 8).collect();
-    let mut sent = 0;
-    stream(e, ctx, &header, &mut sent)?;
-    out.chunks_sent += sent;
-    // Wait the erase at the datasheet maximum (DS12589: 24.5 ms a page), then until no node
-    // answers `busy`.
-    let pages = ctx.image.len().div_ceil(2048) as u64;
-    let _ = e.wait(Duration::from_micros(24_500 * pages));
-    let deadline = e.now() + Duration::from_secs_f64(ctx.opts.erase_timeout_s);
-    loop {
-        let g = e.broadcast(
-            Address::Segment,
-            Request::UpdateQueryMissing { from_chunk: 0 },
-            &ok,
-        )?;
-        let busy = g
-            .answers
-            .values()
-            .filter(|a| a.code == ReplyCode::Busy)
-            .count();
-        if busy == 0 || e.now() >= deadline {
-            break;
-        }
-        let _ = e.wait(Duration::from_millis(50));
-    }
-    Ok(ok)
-}
-
-fn update_segment<T: Transport>(
-    e: &mut SegmentEngine<T>,
-    nodes: &[NodeId],
-    ctx: &Ctx<'_>,
-) -> Result<SegmentUpdate, CommandError> {
-    let start = e.now();
-    let mut out = SegmentUpdate {
-        segment: e.segment,
-        nodes: nodes.len(),
-        ..Default::default()
-    };
-    ctx.progress.stage(e.segment, "identify");
     let versions = identify(e, IdentifyPage::Version, nodes)?;
     let hw = identify(e, IdentifyPage::Uid1, nodes)?;
     let mut targets = Vec::new();
@@ -299,7 +105,8 @@ fn update_segment<T: Transport>(
                 out.failed.push((
                     *n,
                     format!(
-                        "image is for hardware {:#06x}, the node is {hardware_id:#06x}",
+                        "not updated: the image is for hardware {:#06x}, the node is \
+                         {hardware_id:#06x}",
                         ctx.header.hardware_id
                     ),
                 ))
@@ -315,11 +122,15 @@ fn update_segment<T: Transport>(
             _ => targets.push(*n),
         }
     }
-    if targets.is_empty() {
-        out.elapsed_s = e.now().since(start).as_secs_f64();
-        return Ok(out);
-    }
-    ctx.progress.stage(e.segment, "bootloader");
+    Ok(targets)
+}
+
+/// Step 2: reboots `targets` into their bootloader; returns the ones that agreed.
+fn enter_bootloader<T: Transport>(
+    e: &mut SegmentEngine<T>,
+    targets: &[NodeId],
+    out: &mut SegmentUpdate,
+) -> Vec<NodeId> {
     let reqs: Vec<(NodeId, Request)> = targets
         .iter()
         .map(|n| (*n, Request::RebootToBootloader))
@@ -334,127 +145,85 @@ fn update_segment<T: Transport>(
             Err(err) => out.failed.push((*n, err.to_string())),
         }
     }
+    // ASSUMPTION: 20 ms for the reset and the bootloader's start (clocks, boot-status scan).
     let _ = e.wait(Duration::from_millis(20));
-    ctx.progress.stage(e.segment, "erase");
-    let mut pending = begin(e, ctx, &in_boot, &mut out)?;
-    let stream_start = e.now();
-    ctx.progress.stage(e.segment, "stream");
-    // What the nodes already hold (all of it is missing for a fresh session; a resumed one
-    // holds what it got before the interruption).
-    let (mut need, _, failed, restart) = missing(e, ctx, &pending, true)?;
-    out.failed.extend(failed.iter().cloned());
-    pending.retain(|n| !failed.iter().any(|f| f.0 == *n));
-    if !restart.is_empty() {
-        need.extend(0..ctx.chunks);
-    }
-    let crc = tessera_protocol::crc::crc32(ctx.image);
-    let mut good = Vec::new();
-    for round in 0..=ctx.opts.max_rounds {
-        out.rounds = round;
-        if !need.is_empty() {
-            let list: Vec<usize> = need.iter().copied().collect();
-            if !stream(e, ctx, &list, &mut out.chunks_sent)? {
-                out.interrupted = true;
-                out.elapsed_s = e.now().since(start).as_secs_f64();
-                return Ok(out);
-            }
-        }
-        // `update_end` to the group is the completion check: a complete node verifies and
-        // answers; only the others are asked what they lack (firmware driver, step 4-5).
-        ctx.progress.stage(e.segment, "verify");
-        let g = e.broadcast(Address::Segment, Request::UpdateEnd, &pending)?;
-        let mut lacking = Vec::new();
-        for n in &pending {
-            match g.answers.get(n) {
-                Some(a) => match (a.code, a.reply) {
-                    (ReplyCode::Ok, Reply::UpdateVerify { crc32, .. }) if crc32 == crc => good.push(*n),
-                    (ReplyCode::Incomplete | ReplyCode::Busy | ReplyCode::WrongState, _) => lacking.push(*n),
-                    (code, Reply::UpdateVerify { crc32, missing }) => out.failed.push((
-                        *n,
-                        format!(
-                            "verification failed: {code} (node CRC {crc32:#010x}, image {crc:#010x}, {missing} chunks missing)"
-                        ),
-                    )),
-                    (code, r) => out.failed.push((*n, format!("verification failed: {code} {r:?}"))),
-                },
-                None => lacking.push(*n),
-            }
-        }
-        pending = lacking;
-        if pending.is_empty() || round == ctx.opts.max_rounds {
-            break;
-        }
-        ctx.progress.stage(e.segment, "repair");
-        let (n2, _, failed, restart) = missing(e, ctx, &pending, false)?;
-        out.failed.extend(failed.iter().cloned());
-        pending.retain(|n| !failed.iter().any(|f| f.0 == *n));
-        need = n2;
-        if !restart.is_empty() {
-            // Nodes that lost the session (rebooted mid-transfer): open it again.
-            let again = begin(e, ctx, &restart, &mut out)?;
-            if !again.is_empty() {
-                need.extend(0..ctx.chunks);
-            }
+    in_boot
+}
+
+/// Lists every node of `nodes` that has no entry in `out` yet as failed with `why`.
+fn fail_rest(nodes: &[NodeId], why: &str, out: &mut SegmentUpdate) {
+    for n in nodes {
+        let listed = out.verified.contains(n) || out.failed.iter().any(|f| f.0 == *n);
+        if !listed {
+            out.failed.push((*n, why.to_owned()));
         }
     }
-    for n in pending {
-        out.failed.push((
-            n,
-            format!(
-                "still incomplete after {} repair rounds",
-                ctx.opts.max_rounds
-            ),
-        ));
+}
+
+/// Steps 3-5 on nodes in their bootloader: transfer, verification, boot of the new image.
+/// Returns false if interrupted.
+fn install<T: Transport>(
+    e: &mut SegmentEngine<T>,
+    ctx: &Ctx<'_>,
+    in_boot: &[NodeId],
+    out: &mut SegmentUpdate,
+) -> bool {
+    let step = transfer::transfer(e, ctx, in_boot, out).and_then(|t| match t {
+        Transfer::Verified(good) => finish::boot_new(e, ctx, good, out).map(|()| true),
+        Transfer::Interrupted => Ok(false),
+    });
+    match step {
+        Ok(done) => done,
+        Err(err) => {
+            fail_rest(in_boot, &format!("update stopped: {err}"), out);
+            true
+        }
     }
-    out.stream_s = e.now().since(stream_start).as_secs_f64();
-    if ctx.opts.boot && !good.is_empty() {
-        ctx.progress.stage(e.segment, "boot");
-        let _ = e.broadcast(Address::Segment, Request::BootApplication, &good)?;
-        // The bootloader copies and checks the image, then starts the application (~1 s for a
-        // full slot, BOOT_WAIT): ask until every node answers or BOOT_WAIT has passed.
-        let deadline = e.now() + BOOT_WAIT;
-        let mut v = BTreeMap::new();
-        loop {
-            let _ = e.wait(Duration::from_millis(50));
-            // A node still answering from its bootloader is still copying: ask it again.
-            let running = |i: Option<&Identity>| {
-                matches!(
-                    i,
-                    Some(Identity::Version {
-                        program: Program::Application,
-                        ..
-                    })
-                )
-            };
-            let missing: Vec<NodeId> = good
-                .iter()
-                .filter(|n| !running(v.get(*n)))
-                .copied()
-                .collect();
-            if missing.is_empty() || e.now() >= deadline {
-                break;
-            }
-            v.extend(identify(e, IdentifyPage::Version, &missing)?);
+}
+
+fn update_segment<T: Transport>(
+    e: &mut SegmentEngine<T>,
+    nodes: &[NodeId],
+    ctx: &Ctx<'_>,
+) -> SegmentUpdate {
+    let start = e.now();
+    let mut out = SegmentUpdate {
+        segment: e.segment,
+        nodes: nodes.len(),
+        ..Default::default()
+    };
+    ctx.progress.stage(e.segment, "identify");
+    let targets = match select(e, nodes, ctx, &mut out) {
+        Ok(t) => t,
+        Err(err) => {
+            // Nothing was sent that changes a node: every one still runs what it ran.
+            fail_rest(nodes, &format!("not updated: {err}"), &mut out);
+            Vec::new()
         }
-        for n in good {
-            match v.get(&n) {
-                Some(Identity::Version {
-                    firmware,
-                    program: Program::Application,
-                    ..
-                }) if *firmware == ctx.header.version => out.verified.push(n),
-                other => out.failed.push((
-                    n,
-                    format!("did not come back running the new image: {other:?}"),
-                )),
-            }
+    };
+    if !targets.is_empty() {
+        ctx.progress.stage(e.segment, "bootloader");
+        let in_boot = enter_bootloader(e, &targets, &mut out);
+        if install(e, ctx, &in_boot, &mut out) {
+            // Every node asked to leave its application, including those whose answer was
+            // lost, is brought back to one or listed (with `--no-boot`, the verified nodes
+            // stay in their bootloader as asked; only the others are brought back).
+            finish::recover(e, ctx, &targets, &mut out);
+        } else {
+            out.interrupted = true;
+            let why = format!(
+                "interrupted: waits in its bootloader holding session {}; run the same update \
+                 again to resume",
+                ctx.session
+            );
+            fail_rest(&in_boot, &why, &mut out);
+            out.stranded
+                .extend(in_boot.iter().filter(|n| !out.verified.contains(n)));
         }
-    } else {
-        out.verified = good;
     }
     out.elapsed_s = e.now().since(start).as_secs_f64();
     ctx.progress.stage(e.segment, "done");
-    Ok(out)
+    out
 }
 
 impl FocalPlane {
@@ -465,9 +234,12 @@ impl FocalPlane {
         opts: &UpdateOptions,
         progress: &dyn UpdateProgress,
     ) -> Result<UpdateReport, UpdateError> {
-        let (header, _) = parse_image(image)?;
+        // Everything a bootloader would refuse is refused before any node leaves its
+        // application.
+        let header = check_image(image)?;
         let chunks = image.len().div_ceil(8);
-        let session = (tessera_protocol::crc::crc32(image) % 32) as u8;
+        let crc = tessera_protocol::crc::crc32(image);
+        let session = (crc % 32) as u8;
         let raw_limit_s = (0..chunks)
             .filter_map(|i| chunk_frame(session, i, image))
             .map(|f| frame_duration_ns(&f, BITRATE))
@@ -476,6 +248,7 @@ impl FocalPlane {
         let ctx = Ctx {
             image,
             header,
+            crc,
             session,
             chunks,
             opts,
@@ -489,12 +262,7 @@ impl FocalPlane {
                 .get(usize::from(e.segment))
                 .cloned()
                 .unwrap_or_default();
-            update_segment(e, &mine, &ctx).unwrap_or_else(|err| SegmentUpdate {
-                segment: e.segment,
-                nodes: mine.len(),
-                failed: mine.iter().map(|n| (*n, err.to_string())).collect(),
-                ..Default::default()
-            })
+            update_segment(e, &mine, &ctx)
         });
         let report = UpdateReport {
             image_len: image.len(),

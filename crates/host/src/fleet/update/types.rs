@@ -81,8 +81,12 @@ pub struct SegmentUpdate {
     pub verified: Vec<NodeId>,
     /// Nodes that already ran it.
     pub up_to_date: Vec<NodeId>,
-    /// Nodes that failed, with the reason.
+    /// Nodes that failed, with the reason and where each ended (back on its previous
+    /// application, or in its bootloader and why).
     pub failed: Vec<(NodeId, String)>,
+    /// Of the failed nodes, those taken out of their application that are not known to run
+    /// one now (no bootable image, no answer, or an interrupted update waiting to resume).
+    pub stranded: Vec<NodeId>,
     /// Chunk frames sent (first stream and repairs).
     pub chunks_sent: u64,
     /// Repair rounds used.
@@ -116,6 +120,10 @@ impl UpdateReport {
     /// Nodes failed on all segments.
     pub fn failed(&self) -> usize {
         self.segments.iter().map(|s| s.failed.len()).sum()
+    }
+    /// Nodes on all segments taken out of their application and not known to run one now.
+    pub fn stranded(&self) -> usize {
+        self.segments.iter().map(|s| s.stranded.len()).sum()
     }
     /// Nodes verified on all segments (updated or already up to date).
     pub fn verified(&self) -> usize {
