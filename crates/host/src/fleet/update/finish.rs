@@ -22,6 +22,11 @@ const BOOT_WAIT: Duration = Duration::from_secs(3);
 /// Pause between two identify rounds while nodes start.
 const POLL: Duration = Duration::from_millis(50);
 
+/// Reply timeout for `boot_application`: a node that is installing answers between two
+/// install steps, and one step (a page erase and 256 double-word programs, 24.5 ms + 256 x
+/// 91 us = 48 ms at the DS12589 maxima) stalls its CPU; 60 ms.
+const BOOT_REPLY_TIMEOUT: Duration = Duration::from_millis(60);
+
 fn running(i: Option<&Identity>) -> bool {
     matches!(
         i,
@@ -62,8 +67,12 @@ fn boot_each<T: Transport>(e: &mut SegmentEngine<T>, nodes: &[NodeId]) -> Vec<(N
         .iter()
         .map(|n| (*n, Request::BootApplication))
         .collect();
+    let timeout = e.config.reply_timeout;
+    e.config.reply_timeout = timeout.max(BOOT_REPLY_TIMEOUT);
+    let answers = e.request_many(&reqs);
+    e.config.reply_timeout = timeout;
     let mut refused = Vec::new();
-    for (n, r) in nodes.iter().zip(e.request_many(&reqs)) {
+    for (n, r) in nodes.iter().zip(answers) {
         match r {
             Ok(a) if a.code.is_ok() || a.code == ReplyCode::UnknownCommand => {}
             Ok(a) if a.code == ReplyCode::WrongState => {
@@ -90,24 +99,30 @@ pub(super) fn boot_new<T: Transport>(
     ctx.progress.stage(e.segment, "boot");
     let refused = boot_each(e, &good);
     let seen = wait_running(e, &good)?;
+    // What each node runs now decides; a refusal or a lost answer only explains a node that
+    // does not run the new image.
     for n in good {
-        if let Some((_, why)) = refused.iter().find(|r| r.0 == n) {
-            out.failed.push((n, format!("verified, but {why}")));
-            continue;
-        }
-        match seen.get(&n) {
-            Some(Identity::Version {
-                firmware,
-                program: Program::Application,
-                ..
-            }) if *firmware == ctx.header.version => out.verified.push(n),
-            Some(Identity::Version {
-                firmware, program, ..
-            }) => out.failed.push((
+        let why = refused.iter().find(|r| r.0 == n).map(|r| r.1.as_str());
+        match (seen.get(&n), why) {
+            (
+                Some(Identity::Version {
+                    firmware,
+                    program: Program::Application,
+                    ..
+                }),
+                _,
+            ) if *firmware == ctx.header.version => out.verified.push(n),
+            (_, Some(why)) => out.failed.push((n, format!("verified, but {why}"))),
+            (
+                Some(Identity::Version {
+                    firmware, program, ..
+                }),
+                None,
+            ) => out.failed.push((
                 n,
                 format!("verified, but runs {program:?} {firmware} after boot_application"),
             )),
-            _ => out.failed.push((
+            (_, None) => out.failed.push((
                 n,
                 "verified, but did not answer after boot_application".to_owned(),
             )),
@@ -140,6 +155,19 @@ pub(super) fn recover<T: Transport>(
     let seen = wait_running(e, &lost).unwrap_or_default();
     for n in lost {
         let ended = match (seen.get(&n), refused.iter().find(|r| r.0 == n)) {
+            (
+                Some(Identity::Version {
+                    firmware,
+                    program: Program::Application,
+                    ..
+                }),
+                _,
+            ) if *firmware == ctx.header.version && ctx.opts.boot => {
+                // It started the new image after all (late, or the repeat of a lost request).
+                out.failed.retain(|f| f.0 != n);
+                out.verified.push(n);
+                continue;
+            }
             (
                 Some(Identity::Version {
                     firmware,
