@@ -17,10 +17,14 @@ pub enum Modulation {
     Sinusoidal,
 }
 
-/// Parameters of one axis.
+/// Parameters of one axis. The defaults are the nominal part (the paper's gear ratio, the
+/// ASSUMPTION rows of `PARAMETERS.md`), the same for every robot of a build: a robot's own
+/// gear, motor, stops and backlash differ from them, and only measurements written over CAN
+/// (`config_write`) make the configuration the robot's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisConfig {
-    /// Gear ratio (paper: 280:1 Maxon, 337:1 Orbray).
+    /// Gear ratio (paper: 280:1 Maxon, 337:1 Orbray). Default 337, the catalogue ratio of the
+    /// Orbray head.
     pub gear_ratio: f32,
     /// Motor pole pairs. ASSUMPTION: 1 (the 4 mm ironless motors have a two-pole magnet).
     pub pole_pairs: u8,
@@ -76,10 +80,13 @@ pub struct AxisConfig {
     pub datum_backoff: i32,
     /// Lower joint limit, joint-angle units (0 = the hard stop).
     pub joint_min: i32,
-    /// Upper joint limit, joint-angle units.
+    /// Upper joint limit, joint-angle units. Default 360 deg (alpha, a full turn: the paper's
+    /// theta-phi SCARA); [`Config::default`] gives beta [`BETA_JOINT_MAX_DEG`].
     pub joint_max: i32,
     /// Gear backlash, joint-angle units: the motor travels this much further when the motion
-    /// reverses to the negative direction (slewed at the speed limit).
+    /// reverses to the negative direction (slewed at the speed limit). Default 0: a robot's
+    /// play is its own (the paper: "mechanical backlash ... must be mitigated"), so the host
+    /// writes its compensation at commissioning, from the catalogue value or a measurement.
     pub backlash: i32,
     /// Modulation.
     pub modulation: Modulation,
@@ -241,13 +248,33 @@ impl NodeConfig {
     }
 }
 
+/// Upper joint limit of beta in the factory configuration, deg: the paper's theta-phi arm
+/// folds from 0 to 180 deg (a patrol disk of radius `l_alpha + l_beta`), 2 deg short of the
+/// nominal upper stop at 182 deg.
+pub const BETA_JOINT_MAX_DEG: i32 = 180;
+
 /// The whole configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Config {
     /// Alpha, then beta.
     pub axes: [AxisConfig; 2],
     /// Node parameters.
     pub node: NodeConfig,
+}
+
+impl Default for Config {
+    /// The factory configuration of a nominal robot: both axes [`AxisConfig::default`], beta
+    /// limited to its half turn.
+    fn default() -> Self {
+        let beta = AxisConfig {
+            joint_max: BETA_JOINT_MAX_DEG * ANGLE_UNITS_PER_DEG,
+            ..AxisConfig::default()
+        };
+        Self {
+            axes: [AxisConfig::default(), beta],
+            node: NodeConfig::default(),
+        }
+    }
 }
 
 impl Config {

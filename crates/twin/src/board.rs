@@ -9,6 +9,7 @@ use tessera_protocol::NodeId;
 
 use crate::can::ErrorCounters;
 use crate::error::TwinError;
+use crate::manufacturing::AxisSpread;
 use crate::mcu::{Mcu, RunState, TICK_US};
 use crate::params::AxisParams;
 use crate::power::{AxisPower, McuPower, PowerMeter, PowerParams, Thermal};
@@ -21,8 +22,11 @@ pub const POSITIONERS: usize = 21;
 /// Everything needed to build a board.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BoardConfig {
-    /// Axis physics (alpha, beta) shared by the board's robots.
+    /// Nominal axis physics (alpha, beta): the datasheet part the board is built with, and
+    /// what the firmware's factory configuration is written from.
     pub axes: [AxisParams; 2],
+    /// How each robot's true part differs from [`Self::axes`] (default: not at all).
+    pub spread: AxisSpread,
     /// Current-sense chain.
     pub sensing: SensingParams,
     /// Power model.
@@ -53,6 +57,7 @@ impl Default for BoardConfig {
                 AxisParams::orbray(crate::params::JointParams::alpha()),
                 AxisParams::orbray(crate::params::JointParams::beta()),
             ],
+            spread: AxisSpread::none(),
             sensing: SensingParams::default(),
             power: PowerParams::default(),
             supply: SupplyParams::default(),
@@ -114,11 +119,13 @@ impl Board {
                 count: POSITIONERS,
             });
         }
+        let parts = config.spread.draw_board(&config.axes, POSITIONERS, seed)?;
+        let factory = crate::mcu::factory_config(&config.axes);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut mcus = Vec::with_capacity(POSITIONERS);
         let image = (config.factory_image_body > 0)
             .then(|| crate::mcu::factory_image(config.factory_image_body));
-        for (i, j) in joints_deg.iter().enumerate() {
+        for (i, (j, part)) in joints_deg.iter().zip(parts).enumerate() {
             let mut uid = [0u8; 12];
             rng.fill(&mut uid);
             uid[0] = module;
@@ -133,7 +140,12 @@ impl Board {
                 }
             };
             let offsets = [off(&mut rng), off(&mut rng)];
-            let mut m = Mcu::new(uid, config.axes, *j, offsets, config.sensing, rng.random());
+            let hw = crate::mcu::McuParts {
+                axes: part,
+                sensing: config.sensing,
+                factory,
+            };
+            let mut m = Mcu::new(uid, hw, *j, offsets, rng.random());
             for a in &mut m.axes {
                 a.cruise = config.cruise;
             }

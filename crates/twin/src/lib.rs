@@ -6,6 +6,7 @@
 //! | phase circuit | [`electrical`] | exact exponential solution of the RL + back-EMF circuit over each PWM interval |
 //! | axis | [`axis`] | rotor, gear (ratio, backlash, load-dependent loss), massless joint with hard stops and external torque; exact steady-hold path, validated cruise reduction |
 //! | parameters | [`params`] | named sets (`orbray`, `maxon`) with their sources |
+//! | parts | [`manufacturing`] | each robot's own part drawn from documented tolerances around the preset (adversarial world) |
 //! | current sense | [`sensing`] | shunt, INA (gain/offset/noise), RC anti-alias filter (the mean DC-link current), REF-net reference, 12-bit ADC with x16 oversampling |
 //! | flash | [`flash`] | sparse 128 KB STM32G431 flash with timing and power-cut tearing |
 //! | MCU | [`mcu`] | the firmware's hardware traits on the above; watchdog; CAN mailboxes |
@@ -31,6 +32,7 @@ pub mod can;
 pub mod electrical;
 pub mod error;
 pub mod flash;
+pub mod manufacturing;
 pub mod mcu;
 pub mod params;
 pub mod plane;
@@ -45,6 +47,7 @@ pub use board::{Board, BoardConfig};
 pub use can::{BusStats, FaultInjection};
 pub use electrical::{BridgeDrive, PwmPeriod};
 pub use error::TwinError;
+pub use manufacturing::{AxisSpread, Tolerance, World};
 pub use mcu::Mcu;
 pub use params::{AxisParams, DriveParams, GearParams, JointParams, MotorParams};
 pub use plane::{FocalPlane, ParallelSplit};

@@ -304,16 +304,42 @@ pub struct Mcu {
     tick_count: u64,
 }
 
-/// The firmware configuration matching a twin axis (factory settings).
-pub fn factory_axis_config(p: &AxisParams, base: AxisConfig) -> AxisConfig {
+/// The firmware's factory configuration for a board built with the `nominal` parts: the
+/// firmware's own defaults with the part numbers' catalogue values (gear ratio, pole pairs,
+/// phase resistance, joint range of the nominal stops) written in, as a factory programs every
+/// board of one build alike. It never sees a robot's true part ([`McuParts::axes`]): the
+/// spread between the two is what the host has to find out.
+pub fn factory_config(nominal: &[AxisParams; 2]) -> Config {
+    let mut cfg = Config::default();
+    for (c, p) in cfg.axes.iter_mut().zip(nominal.iter()) {
+        *c = factory_axis_config(p, *c);
+    }
+    cfg.node.motor_rail_v = nominal[0].drive.rail_v as f32;
+    cfg
+}
+
+/// The firmware configuration of a nominal twin axis (the catalogue part).
+pub fn factory_axis_config(nominal: &AxisParams, base: AxisConfig) -> AxisConfig {
     let units = |deg: f64| (deg * f64::from(ANGLE_UNITS_PER_DEG)).round() as i32;
     AxisConfig {
-        gear_ratio: p.gear.ratio as f32,
-        pole_pairs: p.motor.pole_pairs.min(255) as u8,
-        phase_resistance_ohm: p.motor.phase_resistance_ohm as f32,
-        joint_max: units(p.joint.stop_max_deg - 2.0).max(base.joint_min + 1),
+        gear_ratio: nominal.gear.ratio as f32,
+        pole_pairs: nominal.motor.pole_pairs.min(255) as u8,
+        phase_resistance_ohm: nominal.motor.phase_resistance_ohm as f32,
+        joint_max: units(nominal.joint.stop_max_deg - 2.0).max(base.joint_min + 1),
         ..base
     }
+}
+
+/// What one MCU is built from: its robot's true parts and the factory configuration its
+/// flash is delivered with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct McuParts {
+    /// The robot's true (alpha, beta) physics.
+    pub axes: [AxisParams; 2],
+    /// Its current-sense chain.
+    pub sensing: SensingParams,
+    /// The firmware's factory configuration ([`factory_config`] of the nominal parts).
+    pub factory: Config,
 }
 
 impl Mcu {
@@ -321,17 +347,16 @@ impl Mcu {
     /// `offsets_rad`; `seed` feeds its sensing noise.
     pub fn new(
         uid: [u8; 12],
-        params: [AxisParams; 2],
+        parts: McuParts,
         joints_deg: [f64; 2],
         offsets_rad: [f64; 2],
-        sensing: SensingParams,
         seed: u64,
     ) -> Self {
-        let mut cfg = Config::default();
-        for (c, p) in cfg.axes.iter_mut().zip(params.iter()) {
-            *c = factory_axis_config(p, *c);
-        }
-        cfg.node.motor_rail_v = params[0].drive.rail_v as f32;
+        let McuParts {
+            axes: params,
+            sensing,
+            factory: cfg,
+        } = parts;
         Self {
             fw: Positioner::new(cfg),
             hw: McuHw::new(uid),

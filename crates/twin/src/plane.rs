@@ -21,6 +21,7 @@ use tessera_geometry::{JointAngles, Layout, Point2};
 use crate::axis::JointLoad;
 use crate::board::{Board, BoardConfig, POSITIONERS};
 use crate::error::TwinError;
+use crate::params::AxisParams;
 use crate::segment::{Segment, TICK_NS};
 
 /// Where a robot of the layout lives in the twin.
@@ -285,6 +286,29 @@ impl FocalPlane {
                     .and_then(|b| b.mcus.get(s.positioner))
                     .map_or([0.0; 2], |m| m.joints_deg())
             })
+            .collect()
+    }
+
+    /// Every robot's true (alpha, beta) part (layout order): its own motor, gear and stops in
+    /// the adversarial world. Truth, for reports and tests: the host sees none of it.
+    pub fn true_axis_params(&self) -> Vec<[AxisParams; 2]> {
+        self.slots
+            .iter()
+            .filter_map(|s| {
+                self.segments
+                    .get(s.segment)
+                    .and_then(|g| g.boards.get(s.board))
+                    .and_then(|b| b.mcus.get(s.positioner))
+                    .map(|m| [m.axes[0].params, m.axes[1].params])
+            })
+            .collect()
+    }
+
+    /// True (alpha, beta) gear backlash of every robot (layout order), deg.
+    pub fn true_backlash_deg(&self) -> Vec<[f64; 2]> {
+        self.true_axis_params()
+            .iter()
+            .map(|p| [p[0].gear.backlash_deg, p[1].gear.backlash_deg])
             .collect()
     }
 
