@@ -100,9 +100,14 @@ pub(crate) struct BusArgs {
     #[arg(long)]
     pub(crate) backlash_deg: Option<f64>,
     /// Twin: backlash compensation written to the firmware at commissioning, deg (default:
-    /// the gear's nominal play, i.e. the twin's value).
+    /// the gear preset's catalogue play, 1 deg, whatever each robot's own play is).
     #[arg(long)]
     pub(crate) backlash_comp_deg: Option<f64>,
+    /// Twin: `adversarial` (every robot its own motor, gear, stops and backlash, drawn around
+    /// the datasheet part the firmware and host assume; docs/twin.md) or `ideal` (every robot
+    /// the nominal part: the world of the earlier figures).
+    #[arg(long, default_value = "adversarial")]
+    pub(crate) world: tessera_twin::World,
 }
 
 /// The simulated focal plane behind the buses, if any.
@@ -152,6 +157,7 @@ impl BusArgs {
             calibration: self.calibration(),
             hs0_uncertainty_elec_deg: self.alpha_hs0_elec_deg,
             backlash_deg: self.backlash_deg,
+            world: self.world,
             seed: self.seed,
             board: Some(board),
         }
@@ -192,16 +198,17 @@ impl BusArgs {
         if commission && !self.first_boot {
             let comp = self
                 .backlash_comp_deg
-                .map_or(twin.gear_backlash_deg, |b| [b, b]);
+                .map_or(twin.nominal_backlash_deg, |b| [b, b]);
             let wall = std::time::Instant::now();
             let rep = fp.commission(&CommissionConfig {
                 backlash_deg: Some(comp),
                 ..CommissionConfig::default()
             });
             println!(
-                "twin commissioned: backlash compensation {:.3}/{:.3} deg, sequenced datum \
-                 (alpha, then beta with the alphas aligned): {} of {} robots ready, {:.1} s of \
-                 virtual time ({:.1} s wall)",
+                "twin ({} world) commissioned: backlash compensation {:.3}/{:.3} deg, sequenced \
+                 datum (alpha, then beta with the alphas aligned): {} of {} robots ready, {:.1} s \
+                 of virtual time ({:.1} s wall)",
+                twin.world,
                 comp[0],
                 comp[1],
                 rep.ok_count(),

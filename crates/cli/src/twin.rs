@@ -35,6 +35,9 @@ pub(crate) struct BoardOpts {
     /// Seed of every random draw (part spread, noise, rotor offsets).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// `adversarial` (each robot its own part, docs/twin.md) or `ideal` (the nominal part).
+    #[arg(long, default_value = "adversarial")]
+    world: tessera_twin::World,
 }
 
 impl BoardOpts {
@@ -44,6 +47,7 @@ impl BoardOpts {
         }
         let mut c = BoardConfig {
             axes: AxisParams::preset(&self.preset)?,
+            spread: self.world.axis_spread(),
             ..BoardConfig::default()
         };
         for a in &mut c.axes {

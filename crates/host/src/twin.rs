@@ -1,10 +1,16 @@
 //! The digital twin as the host's simulated focal plane (the default everywhere).
 //!
 //! [`TwinFocalPlane`] builds a `tessera_twin::FocalPlane` whose robots carry the *true*
-//! calibration (the layout's nominal one perturbed by [`TwinConfig::calibration`]) while the
-//! host keeps the nominal layout, boots every board (bootloader, then the application), and
-//! hands out one [`TwinTransport`] per segment. Every MCU runs the unmodified firmware on the
-//! twin's motor, gear, sensing and bus physics, in virtual time.
+//! calibration (the layout's nominal one perturbed by [`TwinConfig::calibration`]) and, in the
+//! adversarial [`World`], each their own motor, gear and stops (drawn by
+//! `tessera_twin::manufacturing`), while the host keeps the nominal layout and the firmware
+//! its nominal factory configuration; it boots every board (bootloader, then the application)
+//! and hands out one [`TwinTransport`] per segment. Every MCU runs the unmodified firmware on
+//! the twin's motor, gear, sensing and bus physics, in virtual time.
+//!
+//! What the host may use is the catalogue: [`TwinFocalPlane::nominal_backlash_deg`] is the gear
+//! preset's play, not any robot's. The truth ([`TwinFocalPlane::truth`], the true joints and
+//! fibres) is for reports, plots and tests.
 //!
 //! The robots boot as delivered: no datum, alpha anywhere, beta folded at 170 deg (the twin's
 //! starting pose). [`crate::fleet::FocalPlane::commission`] then writes the backlash
@@ -12,7 +18,7 @@
 //! reconfiguration loop work as on hardware.
 
 use tessera_geometry::{CalibrationSpread, Layout};
-use tessera_twin::BoardConfig;
+use tessera_twin::{BoardConfig, Tolerance, World};
 
 use crate::engine::EngineConfig;
 use crate::fleet::FocalPlane;
@@ -29,13 +35,19 @@ pub struct TwinConfig {
     /// Largest error of each rotor's alpha_hs0 before its datum, electrical degrees (paper:
     /// +/- 40 deg).
     pub hs0_uncertainty_elec_deg: f64,
-    /// Gear backlash at the joint of both axes, deg; `None` keeps the twin's preset
-    /// (ASSUMPTION of `tessera_twin::params`: 1 deg for the Orbray and maxon heads).
+    /// True gear backlash at the joint of both axes of every robot, deg; `None` keeps the
+    /// world's: the preset's (ASSUMPTION of `tessera_twin::params`: 1 deg) in the ideal
+    /// world, each robot's own draw in the adversarial one. The host is not told either.
     pub backlash_deg: Option<f64>,
+    /// Ideal (every robot the nominal part) or adversarial (each robot its own part).
+    /// Default: ideal, so the library's tests keep their world; `tessera` defaults to
+    /// adversarial.
+    pub world: World,
     /// Seed of the calibration truth, the rotor offsets, the sensing noise and the start
     /// poses.
     pub seed: u64,
-    /// Board physics (motor preset, sensing, supply); `None` = `BoardConfig::default()`.
+    /// Board physics (motor preset, sensing, supply); `None` = `BoardConfig::default()`. Its
+    /// `spread`, when not none, replaces the world's.
     pub board: Option<BoardConfig>,
 }
 
@@ -45,6 +57,7 @@ impl Default for TwinConfig {
             calibration: CalibrationSpread::default(),
             hs0_uncertainty_elec_deg: 40.0,
             backlash_deg: None,
+            world: World::Ideal,
             seed: 1,
             board: None,
         }
@@ -73,10 +86,14 @@ pub enum TwinPlaneError {
 pub struct TwinFocalPlane {
     /// The twin, shared by the segment transports and the camera.
     pub plane: SharedTwin,
-    /// The layout with the robots' true calibrations (what the twin's physics uses).
+    /// The layout with the robots' true calibrations (what the twin's physics uses). Truth:
+    /// for reports, plots and tests, never for the host's control path.
     pub truth: Layout,
-    /// Gear backlash of the (alpha, beta) joints, deg.
-    pub gear_backlash_deg: [f64; 2],
+    /// Catalogue backlash of the (alpha, beta) gear preset, deg: what a host knows from the
+    /// datasheet (the default compensation), not any robot's play.
+    pub nominal_backlash_deg: [f64; 2],
+    /// The world the twin was built in.
+    pub world: World,
 }
 
 impl TwinFocalPlane {
@@ -91,6 +108,13 @@ impl TwinFocalPlane {
         }
         let mut board = cfg.board.clone().unwrap_or_default();
         board.hs0_uncertainty_deg = cfg.hs0_uncertainty_elec_deg;
+        if board.spread.is_none() {
+            board.spread = cfg.world.axis_spread();
+        }
+        let nominal_backlash_deg = [
+            board.axes[0].gear.backlash_deg,
+            board.axes[1].gear.backlash_deg,
+        ];
         if let Some(b) = cfg.backlash_deg {
             if !(b.is_finite() && (0.0..=10.0).contains(&b)) {
                 return Err(TwinPlaneError::Option {
@@ -102,19 +126,17 @@ impl TwinFocalPlane {
             for a in &mut board.axes {
                 a.gear.backlash_deg = b;
             }
+            board.spread.backlash_deg = Tolerance::Exact;
         }
         let mut truth = layout.clone();
         truth.perturb_calibration(cfg.seed ^ 0xCA11_B8A7, &cfg.calibration);
-        let gear_backlash_deg = [
-            board.axes[0].gear.backlash_deg,
-            board.axes[1].gear.backlash_deg,
-        ];
         let mut plane = tessera_twin::FocalPlane::new(truth.clone(), &board, cfg.seed)?;
         plane.boot()?;
         Ok(Self {
             plane: std::sync::Arc::new(std::sync::Mutex::new(plane)),
             truth,
-            gear_backlash_deg,
+            nominal_backlash_deg,
+            world: cfg.world,
         })
     }
 
@@ -140,6 +162,12 @@ impl TwinFocalPlane {
             .iter()
             .map(|q| [q.x_mm, q.y_mm])
             .collect()
+    }
+
+    /// True (alpha, beta) gear backlash of every robot (layout order), deg. Truth: for
+    /// reports and tests.
+    pub fn true_backlash_deg(&self) -> Vec<[f64; 2]> {
+        lock(&self.plane).true_backlash_deg()
     }
 
     /// True joint angles now (layout order), deg.

@@ -70,7 +70,7 @@ fn a_module_reconfigures_on_the_twin_around_a_dead_robot_and_an_unreachable_targ
         board.mcus[i].power_off(now_us);
     }
     let rep = fp.commission(&CommissionConfig {
-        backlash_deg: Some(tw.gear_backlash_deg),
+        backlash_deg: Some(tw.nominal_backlash_deg),
         ..CommissionConfig::default()
     });
     let f = rep.failures();
@@ -165,7 +165,7 @@ fn correction_error_um(cfg: &CorrectionConfig) -> Vec<f64> {
     let layout = Layout::preset("module").unwrap();
     let (tw, mut fp) = twin(&layout, 4);
     let rep = fp.commission(&CommissionConfig {
-        backlash_deg: Some(tw.gear_backlash_deg),
+        backlash_deg: Some(tw.nominal_backlash_deg),
         ..CommissionConfig::default()
     });
     assert_eq!(rep.ok_count(), layout.robots.len(), "{:?}", rep.failures());
@@ -260,7 +260,7 @@ fn correction_moves_land_on_the_model_to_its_calibration_error() {
 fn a_blocked_arm_is_braked_and_reported_with_its_current() {
     let layout = Layout::preset("module").unwrap();
     let (tw, mut fp) = twin(&layout, 5);
-    fp.set_backlash_compensation(tw.gear_backlash_deg);
+    fp.set_backlash_compensation(tw.nominal_backlash_deg);
     tw.declare_true_positions(&mut fp);
     let a = 31;
     let b = layout.neighbours().robots[a][0];
@@ -326,7 +326,7 @@ fn a_segment_reconfigures_on_the_twin() {
     let layout = Layout::preset("segment").unwrap();
     let (tw, mut fp) = twin(&layout, 1);
     let rep = fp.commission(&CommissionConfig {
-        backlash_deg: Some(tw.gear_backlash_deg),
+        backlash_deg: Some(tw.nominal_backlash_deg),
         ..CommissionConfig::default()
     });
     assert_eq!(rep.ok_count(), 756, "{:?}", rep.failures());
