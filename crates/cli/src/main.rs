@@ -4,6 +4,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bus_load;
 mod db;
 mod firmware;
