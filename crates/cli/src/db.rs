@@ -43,6 +43,13 @@ enum DbCmd {
     /// The move history.
     #[command(subcommand)]
     History(HistoryCmd),
+    /// SQLite's full integrity check of the file, and its foreign keys.
+    Check,
+    /// A consistent copy of the database into a new file, safe while others read and write.
+    Backup {
+        /// The copy (must not exist).
+        dest: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -121,6 +128,16 @@ pub(crate) fn run(a: DbArgs) -> Result<()> {
     match a.cmd {
         DbCmd::Init { layout } => init(&path, &layout),
         DbCmd::Info => info(&Store::open(&path)?),
+        DbCmd::Check => {
+            Store::open(&path)?.check()?;
+            println!("{}: integrity ok", path.display());
+            Ok(())
+        }
+        DbCmd::Backup { dest } => {
+            Store::open(&path)?.backup_to(&dest)?;
+            println!("{} copied to {}", path.display(), dest.display());
+            Ok(())
+        }
         DbCmd::Robots(cmd) => robots(&mut Store::open(&path)?, cmd),
         DbCmd::Calibration(cmd) => calibration::run(&mut Store::open(&path)?, cmd),
         DbCmd::History(HistoryCmd::Export {

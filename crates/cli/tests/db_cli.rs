@@ -240,6 +240,16 @@ fn a_session_from_init_to_diff() {
         "{h}"
     );
     assert_eq!(h.lines().count(), 1);
+
+    // Integrity check and a backup that is itself a good database with the same versions.
+    assert!(ok(&db, &["check"]).contains("integrity ok"));
+    let copy = dir.0.join("copy.sqlite");
+    ok(&db, &["backup", copy.to_str().unwrap()]);
+    assert!(fails(&db, &["backup", copy.to_str().unwrap()]).contains("already exists"));
+    assert_eq!(
+        ok(&copy, &["calibration", "list"]),
+        ok(&db, &["calibration", "list"])
+    );
 }
 
 #[test]

@@ -1,8 +1,8 @@
 //! What the robots did: move history and health counters.
 //!
-//! The record types mirror the host's own (its reconfiguration report, its discovery and
-//! identify replies) field for field, in this crate's words, because the store may not depend
-//! on the host; the host converts with plain `From` impls.
+//! The types are this crate's own, in plain geometry and protocol types, because the store
+//! does not depend on the host: the host fills them from its reconfiguration loop and fleet
+//! commands.
 
 use std::io::Write;
 

@@ -21,8 +21,10 @@ use crate::migrate::{self, APPLICATION_ID, SCHEMA_VERSION};
 const SQLITE_MAGIC: &[u8; 16] = b"SQLite format 3\0";
 
 /// How long a connection waits for another one's write lock before [`StoreError::Busy`].
-/// ASSUMPTION: 10 s, longer than any single write here (a WST move batch commits in well
-/// under a second, see BENCHMARKS.md) so that concurrent processes queue instead of failing.
+/// ASSUMPTION: 10 s, longer than any single write here so that concurrent processes queue
+/// instead of failing. The longest writes measured (`examples/wst_write_rate.rs`, dev
+/// profile, 2 shared cores): initialising a WST plane 2.1 s, a full calibration version
+/// 1.4 s, one iteration's 32,004 moves 0.39 s.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The robot database: one SQLite file.

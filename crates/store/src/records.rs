@@ -2,8 +2,8 @@
 //! split) and each node's firmware version.
 //!
 //! The record types mirror the host's own (its reconfiguration report, its identify replies)
-//! field for field, in this crate's words, because the store may not depend on the host; the
-//! host converts with plain `From` impls.
+//! field for field, in this crate's words, because the store does not depend on the host; the
+//! host converts its reports into them.
 
 use rusqlite::{OptionalExtension, params};
 use serde::Serialize;
