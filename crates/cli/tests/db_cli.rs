@@ -128,6 +128,8 @@ fn a_session_from_init_to_diff() {
             "seed7",
         ],
     );
+    // The layout's calibration is not a measurement: every robot still needs a campaign.
+    assert!(ok(&db, &["info"]).contains("campaign due for 63 robots"));
     let csv = dir.0.join("v2.csv");
     ok(
         &db,

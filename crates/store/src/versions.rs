@@ -133,7 +133,8 @@ fn tag_conflict(e: rusqlite::Error, tag: Option<&str>) -> StoreError {
 }
 
 /// Writes a version and its rows inside `tx`; with `make_current`, each robot's current
-/// pointer moves to its new row and its campaign flag clears.
+/// pointer moves to its new row, and a row from a fit ([`Calibration::fit`] set) clears the
+/// robot's campaign flag (a nominal or unfitted table does not: the robot is still unmeasured).
 pub(crate) fn insert_version(
     tx: &Transaction<'_>,
     v: &NewVersion,
@@ -155,8 +156,10 @@ pub(crate) fn insert_version(
          SELECT ?, id, uid, {marks} FROM robots WHERE id = ?",
         calib_columns("")
     ))?;
-    let mut point =
-        tx.prepare("UPDATE robots SET current_calibration = ?2, needs_campaign = 0 WHERE id = ?1")?;
+    let mut point = tx.prepare(
+        "UPDATE robots SET current_calibration = ?2, \
+         needs_campaign = CASE WHEN ?3 THEN 0 ELSE needs_campaign END WHERE id = ?1",
+    )?;
     for (robot, cal) in rows {
         cal.validate().map_err(|e| {
             StoreError::invalid(format!("calibration of robot {robot}"), e.to_string())
@@ -191,7 +194,7 @@ pub(crate) fn insert_version(
             return Err(StoreError::UnknownRobot(robot.to_string()));
         }
         if make_current {
-            point.execute(params![robot_id, tx.last_insert_rowid()])?;
+            point.execute(params![robot_id, tx.last_insert_rowid(), cal.fit.is_some()])?;
         }
     }
     Ok(VersionId(version))
@@ -199,9 +202,10 @@ pub(crate) fn insert_version(
 
 impl Store {
     /// Writes a new calibration version holding `rows` (robot index, calibration), each
-    /// validated; with `make_current` it becomes those robots' current calibration and
-    /// clears their campaign flag. All or nothing, one transaction. This is what a
-    /// calibration campaign, an online refinement and `db calib import` write.
+    /// validated; with `make_current` it becomes those robots' current calibration, and the
+    /// campaign flag of each robot whose row comes from a fit clears. All or nothing, one
+    /// transaction. This is what a calibration campaign, an online refinement and
+    /// `tessera db calibration import` write.
     pub fn add_calibration_version(
         &mut self,
         version: &NewVersion,

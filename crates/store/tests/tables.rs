@@ -233,6 +233,19 @@ fn calibration_versions_with_tags_and_provenance() {
     assert_eq!(infos[1].provenance, "campaign 2026-05-01");
     assert_eq!(infos[1].created, Timestamp(2_000));
     assert_eq!(infos[1].robots, 10);
+    // A table without fits (nominal, or imported without them) does not count as measured.
+    let unfitted = Calibration::from_geometry(&layout.robots[11].calibration, 0.2);
+    db.add_calibration_version(
+        &version("nominal again", None, 2_500),
+        &[(11, unfitted)],
+        true,
+    )
+    .unwrap();
+    let r11 = db.robot(RobotKey::Index(11)).unwrap();
+    assert_eq!(
+        (r11.current_version, r11.needs_campaign),
+        (Some(VersionId(4)), true)
+    );
 }
 
 #[test]
