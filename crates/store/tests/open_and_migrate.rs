@@ -297,3 +297,28 @@ fn migrations_are_listed_in_order() {
         assert!(m.sql.contains("CREATE TABLE"), "{}", m.name);
     }
 }
+
+#[test]
+fn processes_opening_an_old_file_at_once_migrate_it_once() {
+    let fresh = tempfile::tempdir().unwrap();
+    drop(Store::create(db_path(&fresh)).unwrap());
+    let newest = schema(&db_path(&fresh));
+    let dir = tempfile::tempdir().unwrap();
+    let p = db_path(&dir);
+    Store::create_at_version(&p, 1)
+        .unwrap()
+        .init_layout(&module(), Timestamp(1))
+        .unwrap();
+    let start = std::sync::Barrier::new(4);
+    std::thread::scope(|s| {
+        for _ in 0..4 {
+            s.spawn(|| {
+                start.wait();
+                let db = Store::open(&p).unwrap();
+                assert_eq!(db.schema_version().unwrap(), SCHEMA_VERSION);
+            });
+        }
+    });
+    assert_eq!(schema(&p), newest);
+    Store::open(&p).unwrap().check().unwrap();
+}
