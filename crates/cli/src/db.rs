@@ -113,6 +113,12 @@ enum HistoryCmd {
         #[arg(long, short)]
         output: Option<PathBuf>,
     },
+    /// The latest reconfigurations: per iteration the accuracy and the time split.
+    Reconfigurations {
+        /// At most this many, newest first.
+        #[arg(long, default_value_t = 5)]
+        limit: usize,
+    },
 }
 
 fn parse_state(s: &str) -> Result<RobotState, String> {
@@ -153,7 +159,54 @@ pub(crate) fn run(a: DbArgs) -> Result<()> {
             eprintln!("{n} moves exported");
             Ok(())
         }
+        DbCmd::History(HistoryCmd::Reconfigurations { limit }) => {
+            reconfigurations(&Store::open(&path)?, limit)
+        }
     }
+}
+
+fn reconfigurations(db: &Store, limit: usize) -> Result<()> {
+    let recs = db.reconfigurations(limit)?;
+    if recs.is_empty() {
+        println!("no reconfiguration recorded");
+    }
+    for (id, r) in recs {
+        let total: f64 = r
+            .iterations
+            .iter()
+            .map(|i| {
+                let t = i.time;
+                t.planning_s + t.upload_s + t.motion_s + t.fvc_s + t.processing_s
+            })
+            .sum();
+        println!(
+            "#{id} {} layout {} field {}: {} of {} robots targeted, tolerance {} um, {} failures, {total:.2} s",
+            r.started, r.layout, r.field, r.targeted, r.robots, r.tolerance_um, r.failures
+        );
+        if let Some((plan, upload)) = r.preload_s {
+            println!("  preloaded blind move: planning {plan:.2} s, upload {upload:.2} s");
+        }
+        println!(
+            "  {:>4} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8}",
+            "iter", "moved", "rms um", "p90 um", "within", "plan s", "motion s", "fvc s", "proc s"
+        );
+        for i in &r.iterations {
+            let (m, t) = (i.measured, i.time);
+            println!(
+                "  {:>4} {:>6} {:>9.2} {:>9.2} {:>7.1}% {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+                i.index,
+                i.moved,
+                m.rms_um,
+                m.p90_um,
+                m.within * 100.0,
+                t.planning_s + t.upload_s,
+                t.motion_s,
+                t.fvc_s,
+                t.processing_s
+            );
+        }
+    }
+    Ok(())
 }
 
 fn init(path: &Path, layout: &str) -> Result<()> {

@@ -243,6 +243,8 @@ fn a_session_from_init_to_diff() {
     );
     assert_eq!(h.lines().count(), 1);
 
+    assert!(ok(&db, &["history", "reconfigurations"]).contains("no reconfiguration recorded"));
+
     // Integrity check and a backup that is itself a good database with the same versions.
     assert!(ok(&db, &["check"]).contains("integrity ok"));
     let copy = dir.0.join("copy.sqlite");
