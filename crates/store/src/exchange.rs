@@ -8,7 +8,7 @@
 //! |---|---|---|
 //! | `robot` | layout robot index (required on import) | `positionerID` |
 //! | `address` | bus address `s0.m1.b2.p3`, empty for module-less layouts | `holeID` |
-//! | `uid` | 24 hex digits, empty if unknown | `robotailID` |
+//! | `uid` | the measured unit's UID (24 hex digits), empty if unknown | `robotailID` |
 //! | `dx_mm`, `dy_mm` | alpha-axis centre minus the layout's nominal centre | `dx`, `dy` |
 //! | the twelve [`PARAMS`] | values (`alpha_arm_mm` is `alphaArmLen`, `alpha_zero_deg` is `alphaOffset`, `beta_zero_deg` is `betaOffset`) | |
 //! | the twelve `*_sigma` | 1-sigma uncertainties, empty if not fitted | |
@@ -17,7 +17,7 @@
 //! On import `robot` and every value column are required, except that the centre may be given
 //! as `dx_mm`/`dy_mm` instead of `centre_x_mm`/`centre_y_mm` (both: they must agree to 1 nm).
 //! A non-empty `address` or `uid` must be the database's for that robot, so a table of
-//! another focal plane is refused. Unknown columns are refused (a misspelt `sigma` column
+//! another focal plane, or a replaced unit's calibration, is refused. Unknown columns are refused (a misspelt `sigma` column
 //! would otherwise be dropped silently). Nothing is written unless the whole file is good.
 
 use std::collections::{HashMap, HashSet};
@@ -102,7 +102,7 @@ impl Store {
             let mut row = vec![
                 r.index.to_string(),
                 r.node.map(|n| n.to_string()).unwrap_or_default(),
-                r.uid.map(|u| u.to_string()).unwrap_or_default(),
+                s.uid.clone().unwrap_or_default(),
                 num(c.value.centre_x_mm - r.nominal_centre_mm.x_mm),
                 num(c.value.centre_y_mm - r.nominal_centre_mm.y_mm),
             ];
@@ -134,7 +134,7 @@ impl Store {
                 RobotCalibrationEntry {
                     robot: s.robot,
                     address: r.and_then(|r| r.node).map(|n| n.to_string()),
-                    uid: r.and_then(|r| r.uid).map(|u| u.to_string()),
+                    uid: s.uid.clone(),
                     calibration: s.calibration,
                 }
             })

@@ -221,6 +221,33 @@ fn bad_csv_is_refused_with_line_and_reason() {
 }
 
 #[test]
+fn a_replaced_units_calibration_is_exported_with_its_uid_and_not_imported_onto_the_new_one() {
+    let (_d, mut db, layout) = fresh();
+    let old: tessera_store::Uid = "aaaaaaaaaaaaaaaaaaaaaaaa".parse().unwrap();
+    let new: tessera_store::Uid = "bbbbbbbbbbbbbbbbbbbbbbbb".parse().unwrap();
+    db.record_discovery(&[(6, old)]).unwrap();
+    let v = campaign(&mut db, &layout, 63, 3.0);
+    db.replace_robot(6, new, "gearbox", Timestamp(5_000))
+        .unwrap();
+    let text = csv_of(&db, v);
+    let row6 = text.lines().nth(7).unwrap();
+    assert!(
+        row6.starts_with("6,") && row6.contains(&old.to_string()),
+        "{row6}"
+    );
+    let e = import_error(&db, &text);
+    assert!(e.contains("line 8") && e.contains(&new.to_string()), "{e}");
+    // With the UID cell blanked the operator says: use it for the new unit.
+    let blank = text.replace(&old.to_string(), "");
+    assert_eq!(
+        db.parse_calibrations_csv("ok.csv", blank.as_bytes())
+            .unwrap()
+            .len(),
+        63
+    );
+}
+
+#[test]
 fn diff_shows_what_changed_and_how_significant() {
     let (_d, mut db, layout) = fresh();
     let v2 = campaign(&mut db, &layout, 63, 7.0);
