@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use tessera_store::{
-    RobotKey, RobotRecord, RobotState, SCHEMA_VERSION, Store, Timestamp, Uid, default_path,
+    RobotKey, RobotRecord, RobotState, SCHEMA_VERSION, Store, StoreError, Timestamp, Uid,
+    default_path,
 };
 
 mod calibration;
@@ -406,7 +407,9 @@ fn show_robot(db: &Store, name: &str) -> Result<()> {
     Ok(())
 }
 
-/// Runs `f` on the output file (created; an existing file is refused) or standard output.
+/// Runs `f` on the output file (created; an existing file is refused; removed again if
+/// writing fails, so no half file is left) or standard output (a reader that closed the
+/// pipe early, as `| head` does, ends the command quietly).
 fn with_output<T>(path: Option<&Path>, f: impl FnOnce(&mut dyn Write) -> Result<T>) -> Result<T> {
     match path {
         Some(p) => {
@@ -421,15 +424,28 @@ fn with_output<T>(path: Option<&Path>, f: impl FnOnce(&mut dyn Write) -> Result<
                     )
                 })?;
             let mut w = BufWriter::new(file);
-            let out = f(&mut w)?;
-            w.flush()
-                .with_context(|| format!("writing {}", p.display()))?;
-            Ok(out)
+            let out = f(&mut w).and_then(|out| {
+                w.flush()
+                    .with_context(|| format!("writing {}", p.display()))?;
+                Ok(out)
+            });
+            if out.is_err() {
+                drop(w);
+                let _ = std::fs::remove_file(p);
+            }
+            out
         }
         None => {
             let stdout = std::io::stdout();
             let mut w = stdout.lock();
-            f(&mut w)
+            let out = f(&mut w);
+            if let Err(e) = &out
+                && let Some(StoreError::Output(io)) = e.downcast_ref::<StoreError>()
+                && io.kind() == std::io::ErrorKind::BrokenPipe
+            {
+                std::process::exit(0);
+            }
+            out
         }
     }
 }

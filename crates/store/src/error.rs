@@ -90,6 +90,9 @@ pub enum StoreError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// Writing an export (file or standard output) failed.
+    #[error("writing the output: {0}")]
+    Output(std::io::Error),
     /// No default location could be worked out.
     #[error(
         "no default database location: set TESSERA_DB, XDG_DATA_HOME or HOME, or pass --db PATH"
@@ -169,6 +172,23 @@ impl From<rusqlite::Error> for StoreError {
             },
             _ => Self::Sqlite(e),
         }
+    }
+}
+
+impl From<csv::Error> for StoreError {
+    /// A CSV writer's failure is the output's I/O error (the records written are well-formed).
+    fn from(e: csv::Error) -> Self {
+        match e.into_kind() {
+            csv::ErrorKind::Io(io) => Self::Output(io),
+            other => Self::Output(std::io::Error::other(format!("{other:?}"))),
+        }
+    }
+}
+
+impl From<serde_json::Error> for StoreError {
+    /// A JSON writer's failure is the output's I/O error.
+    fn from(e: serde_json::Error) -> Self {
+        Self::Output(e.into())
     }
 }
 

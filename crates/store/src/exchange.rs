@@ -82,10 +82,6 @@ fn header() -> Vec<String> {
     h
 }
 
-fn csv_err(e: csv::Error) -> StoreError {
-    StoreError::invalid("CSV output", e.to_string())
-}
-
 impl Store {
     /// Writes the calibration every robot had at version `v` as CSV (module docs for the
     /// columns). Returns the number of rows.
@@ -93,7 +89,7 @@ impl Store {
         let robots = self.robots()?;
         let cals = self.calibrations_at(v)?;
         let mut w = csv::Writer::from_writer(out);
-        w.write_record(header()).map_err(csv_err)?;
+        w.write_record(header())?;
         for s in &cals {
             let Some(r) = robots.get(s.robot) else {
                 continue;
@@ -110,10 +106,9 @@ impl Store {
             row.extend(c.sigma.to_array().map(|s| s.map(num).unwrap_or_default()));
             row.push(c.fit.map(|f| num(f.rms_um)).unwrap_or_default());
             row.push(c.fit.map(|f| f.points.to_string()).unwrap_or_default());
-            w.write_record(&row).map_err(csv_err)?;
+            w.write_record(&row)?;
         }
-        w.flush()
-            .map_err(|e| StoreError::invalid("CSV output", e.to_string()))?;
+        w.flush().map_err(StoreError::Output)?;
         Ok(cals.len())
     }
 
@@ -153,11 +148,9 @@ impl Store {
     /// Returns the number of robots.
     pub fn export_calibrations_json(&self, v: VersionId, mut out: impl Write) -> Result<usize> {
         let doc = self.calibration_document(v)?;
-        let io = |e: std::io::Error| StoreError::invalid("JSON output", e.to_string());
-        serde_json::to_writer_pretty(&mut out, &doc)
-            .map_err(|e| StoreError::invalid("JSON output", e.to_string()))?;
-        out.write_all(b"\n").map_err(io)?;
-        out.flush().map_err(io)?;
+        serde_json::to_writer_pretty(&mut out, &doc)?;
+        out.write_all(b"\n").map_err(StoreError::Output)?;
+        out.flush().map_err(StoreError::Output)?;
         Ok(doc.robots.len())
     }
 

@@ -308,8 +308,7 @@ impl Store {
         out: impl Write,
     ) -> Result<u64> {
         let mut w = csv::Writer::from_writer(out);
-        let csv_err = |e: csv::Error| StoreError::invalid("CSV output", e.to_string());
-        w.write_record(MOVES_CSV_HEADER).map_err(csv_err)?;
+        w.write_record(MOVES_CSV_HEADER)?;
         let mut n = 0_u64;
         let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
         self.scan_moves(
@@ -334,14 +333,12 @@ impl Store {
                     opt(r.measured_mm.map(|p| p.y_mm)),
                     opt(r.residual_um.map(|d| d[0])),
                     opt(r.residual_um.map(|d| d[1])),
-                ])
-                .map_err(csv_err)?;
+                ])?;
                 n += 1;
                 Ok(())
             },
         )?;
-        w.flush()
-            .map_err(|e| StoreError::invalid("CSV output", e.to_string()))?;
+        w.flush().map_err(StoreError::Output)?;
         Ok(n)
     }
 
