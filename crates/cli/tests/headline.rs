@@ -1,6 +1,6 @@
-//! The README's headline figure, guarded: `tessera reconfigure` on the module twin, exactly as a
-//! newcomer runs it, over the seeds BENCHMARKS.md quotes ("Closed loop on the twin", seeds
-//! 1-10: 614 of 617 targeted robots within 5 um, 99.51 %, final RMS 1.34-3.19 um).
+//! The README's headline figure, guarded: `tessera reconfigure --world ideal` on the module twin,
+//! exactly as a newcomer runs it, over the seeds BENCHMARKS.md quotes ("Closed loop on the
+//! twin", seeds 1-10: 614 of 617 targeted robots within 5 um, 99.51 %, final RMS 1.34-3.19 um).
 //!
 //! The test runs the built binary so that every default (camera, turbulence, fibre flux,
 //! estimator, commissioning) is the one the command uses; a library-level copy of those
@@ -41,7 +41,7 @@ fn parse_final(report: &str) -> Final {
 
 fn reconfigure(seed: u64, out: &Path) -> Final {
     let output = Command::new(env!("CARGO_BIN_EXE_tessera"))
-        .args(["reconfigure", "--seed", &seed.to_string()])
+        .args(["reconfigure", "--world", "ideal", "--seed", &seed.to_string()])
         .args(["--target-seed", &seed.to_string()])
         .arg("--out")
         .arg(out)
