@@ -23,7 +23,7 @@
 //! | record a reconfiguration | [`Store::record_reconfiguration`] ([`ReconfigurationRecord`]) |
 //! | discovery and identify results | [`Store::record_discovery`], [`Store::record_firmware`] |
 //! | exchange and compare | [`Store::export_calibrations_csv`], [`Store::calibration_document`], [`Store::parse_calibrations_csv`], [`Store::parse_calibrations_json`] (CSV like SDSS-V's `positionerTable`, JSON), [`Store::diff_versions`] |
-//! | operator actions | [`Store::set_state`], [`Store::replace_robot`], [`Store::robots_needing_campaign`] |
+//! | operator actions | [`Store::set_state`], [`Store::replace_robot`], [`Store::flag_for_campaign`], [`Store::robots_needing_campaign`] |
 //!
 //! Every method that writes does it in one transaction. Time stamps are passed in
 //! ([`Timestamp::now`] or a simulation's clock).

@@ -423,6 +423,35 @@ impl Store {
         })
     }
 
+    /// Flags robots as needing a calibration campaign, with the reason logged in each one's
+    /// state history (state unchanged): what a campaign does for robots whose fit failed,
+    /// so that they keep their previous calibration but are not silently taken as
+    /// calibrated. One transaction; an unknown robot fails it whole.
+    pub fn flag_for_campaign(
+        &mut self,
+        robots: &[usize],
+        reason: &str,
+        at: Timestamp,
+    ) -> Result<()> {
+        let tx = self.conn.transaction()?;
+        {
+            let mut flag = tx.prepare("UPDATE robots SET needs_campaign = 1 WHERE id = ?1")?;
+            let mut log = tx.prepare(
+                "INSERT INTO state_changes (robot, at_ms, state, reason) \
+                 SELECT id, ?2, state, ?3 FROM robots WHERE id = ?1",
+            )?;
+            let why = format!("campaign due: {reason}");
+            for &r in robots {
+                if flag.execute([idx(r)])? == 0 {
+                    return Err(StoreError::UnknownRobot(r.to_string()));
+                }
+                log.execute(params![idx(r), at.0, why])?;
+            }
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
     /// Robots that need a calibration campaign, by index.
     pub fn robots_needing_campaign(&self) -> Result<Vec<usize>> {
         let mut stmt = self

@@ -336,6 +336,41 @@ fn replacing_a_robot_archives_its_calibration_and_health() {
     ));
 }
 
+#[test]
+fn a_failed_fit_flags_the_robot_and_keeps_its_calibration() {
+    let (_d, mut db, layout) = fresh();
+    let rows: Vec<_> = (0..5).map(|i| (i, fitted(&layout, i, 4.0))).collect();
+    let v = db
+        .add_calibration_version(&version("campaign", None, 2_000), &rows, true)
+        .unwrap();
+    db.flag_for_campaign(&[2, 4], "fit did not converge", Timestamp(2_100))
+        .unwrap();
+    assert_eq!(
+        db.robots_needing_campaign().unwrap(),
+        [vec![2, 4], (5..63).collect()].concat()
+    );
+    let r2 = db.robot(RobotKey::Index(2)).unwrap();
+    assert_eq!(
+        (r2.current_version, r2.state),
+        (Some(v), RobotState::Enabled)
+    );
+    let last = &db.state_history(2, 1).unwrap()[0];
+    assert_eq!(last.at, Timestamp(2_100));
+    assert!(
+        last.reason.contains("fit did not converge"),
+        "{}",
+        last.reason
+    );
+    assert!(matches!(
+        db.flag_for_campaign(&[1, 90], "x", Timestamp(3)),
+        Err(StoreError::UnknownRobot(_))
+    ));
+    assert!(
+        !db.robot(RobotKey::Index(1)).unwrap().needs_campaign,
+        "nothing was written"
+    );
+}
+
 fn moves(n: usize, shift: f64) -> Vec<MoveRecord> {
     (0..n)
         .map(|i| MoveRecord {
