@@ -199,6 +199,13 @@ fn a_session_from_init_to_diff() {
     assert!(d.contains("63 robots compared, 0 changed"), "{d}");
     let show = ok(&db, &["calibration", "show", "seed7", "--limit", "5"]);
     assert!(show.contains("... 58 more"), "{show}");
+    let one = ok(&db, &["calibration", "show", "v3", "--robot", "4"]);
+    assert!(
+        one.contains("robot 4 at v3: from v3") && one.contains("beta_gear_scale"),
+        "{one}"
+    );
+    assert!(ok(&db, &["calibration", "tag", "v4", "--remove"]).contains("tag removed"));
+    ok(&db, &["calibration", "tag", "v4", "json-copy"]);
     assert!(fails(&db, &["calibration", "show", "v9"]).contains("no calibration version `v9`"));
 
     // A bad CSV: nothing imported.

@@ -106,59 +106,17 @@ pub(super) fn print_params(c: &Calibration) {
 
 pub(super) fn run(db: &mut Store, cmd: CalibrationCmd) -> Result<()> {
     match cmd {
-        CalibrationCmd::List => {
-            println!(
-                "{:>5}  {:<24} {:<16} {:>7}  provenance",
-                "ver", "created (UTC)", "tag", "robots"
-            );
-            for v in db.versions()? {
-                println!(
-                    "{:>5}  {:<24} {:<16} {:>7}  {}",
-                    v.id.to_string(),
-                    v.created.to_string(),
-                    v.tag.as_deref().unwrap_or("-"),
-                    v.robots,
-                    v.provenance
-                );
-            }
-        }
+        CalibrationCmd::List => list(db)?,
         CalibrationCmd::Show {
             version,
             robot,
             limit,
-        } => {
-            let v = db.resolve_version(&version)?;
-            match robot {
-                Some(r) => {
-                    let i = robot_index(db, &r)?;
-                    let c = db.calibrations_at(v)?.into_iter().find(|c| c.robot == i);
-                    let Some(c) = c else {
-                        bail!("robot {i} has no calibration at {v}");
-                    };
-                    println!("robot {i} at {v}: from {}", c.version);
-                    print_params(&c.calibration);
-                }
-                None => show_version(db, v, limit)?,
-            }
-        }
+        } => show(db, &version, robot.as_deref(), limit)?,
         CalibrationCmd::Tag {
             version,
             tag,
             remove,
-        } => {
-            let v = db.resolve_version(&version)?;
-            match (tag, remove) {
-                (Some(t), false) => {
-                    db.set_tag(v, Some(&t))?;
-                    println!("{v} tagged `{t}`");
-                }
-                (None, true) => {
-                    db.set_tag(v, None)?;
-                    println!("{v}: tag removed");
-                }
-                _ => bail!("give a TAG or --remove"),
-            }
-        }
+        } => set_tag(db, &version, tag, remove)?,
         CalibrationCmd::Diff { a, b, limit } => {
             let (a, b) = (db.resolve_version(&a)?, db.resolve_version(&b)?);
             print_diff(&db.diff_versions(a, b)?, limit);
@@ -186,27 +144,85 @@ pub(super) fn run(db: &mut Store, cmd: CalibrationCmd) -> Result<()> {
         CalibrationCmd::ImportNominal {
             calibration_seed,
             tag,
-        } => {
-            let (name, _) = db
-                .layout_info()?
-                .context("the database holds no focal plane")?;
-            let layout = crate::layout::load(&name, calibration_seed)?;
-            db.check_layout(&layout)?;
-            let rows: Vec<(usize, Calibration)> = layout
-                .robots
-                .iter()
-                .map(|r| (r.index, Calibration::nominal(&r.calibration)))
-                .collect();
-            let provenance = match calibration_seed {
-                None => format!("nominal calibration of layout `{name}`"),
-                Some(s) => {
-                    format!("layout `{name}` calibration perturbed with seed {s} (default spread)")
-                }
-            };
-            let v = new_version(db, provenance, tag, &rows, true)?;
-            println!("{v}: {} robots from layout {name}, current", rows.len());
-        }
+        } => import_nominal(db, calibration_seed, tag)?,
     }
+    Ok(())
+}
+
+fn list(db: &Store) -> Result<()> {
+    println!(
+        "{:>5}  {:<24} {:<16} {:>7}  provenance",
+        "ver", "created (UTC)", "tag", "robots"
+    );
+    for v in db.versions()? {
+        println!(
+            "{:>5}  {:<24} {:<16} {:>7}  {}",
+            v.id.to_string(),
+            v.created.to_string(),
+            v.tag.as_deref().unwrap_or("-"),
+            v.robots,
+            v.provenance
+        );
+    }
+    Ok(())
+}
+
+fn show(db: &Store, version: &str, robot: Option<&str>, limit: usize) -> Result<()> {
+    let v = db.resolve_version(version)?;
+    match robot {
+        Some(r) => {
+            let i = robot_index(db, r)?;
+            let c = db.calibrations_at(v)?.into_iter().find(|c| c.robot == i);
+            let Some(c) = c else {
+                bail!("robot {i} has no calibration at {v}");
+            };
+            println!("robot {i} at {v}: from {}", c.version);
+            print_params(&c.calibration);
+        }
+        None => show_version(db, v, limit)?,
+    }
+    Ok(())
+}
+
+fn set_tag(db: &mut Store, version: &str, tag: Option<String>, remove: bool) -> Result<()> {
+    let v = db.resolve_version(version)?;
+    match (tag, remove) {
+        (Some(t), false) => {
+            db.set_tag(v, Some(&t))?;
+            println!("{v} tagged `{t}`");
+        }
+        (None, true) => {
+            db.set_tag(v, None)?;
+            println!("{v}: tag removed");
+        }
+        _ => bail!("give a TAG or --remove"),
+    }
+    Ok(())
+}
+
+fn import_nominal(
+    db: &mut Store,
+    calibration_seed: Option<u64>,
+    tag: Option<String>,
+) -> Result<()> {
+    let (name, _) = db
+        .layout_info()?
+        .context("the database holds no focal plane")?;
+    let layout = crate::layout::load(&name, calibration_seed)?;
+    db.check_layout(&layout)?;
+    let rows: Vec<(usize, Calibration)> = layout
+        .robots
+        .iter()
+        .map(|r| (r.index, Calibration::nominal(&r.calibration)))
+        .collect();
+    let provenance = match calibration_seed {
+        None => format!("nominal calibration of layout `{name}`"),
+        Some(s) => {
+            format!("layout `{name}` calibration perturbed with seed {s} (default spread)")
+        }
+    };
+    let v = new_version(db, provenance, tag, &rows, true)?;
+    println!("{v}: {} robots from layout {name}, current", rows.len());
     Ok(())
 }
 
