@@ -299,7 +299,7 @@ fn migrations_are_listed_in_order() {
 }
 
 #[test]
-fn processes_opening_an_old_file_at_once_migrate_it_once() {
+fn connections_opening_an_old_file_at_once_migrate_it_once() {
     let fresh = tempfile::tempdir().unwrap();
     drop(Store::create(db_path(&fresh)).unwrap());
     let newest = schema(&db_path(&fresh));
