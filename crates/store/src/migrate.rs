@@ -110,6 +110,25 @@ mod tests {
         }
     }
 
+    /// The address CHECKs of schema 1 are the protocol's bus limits (SQL cannot name them).
+    #[test]
+    fn address_checks_are_the_protocols_limits() {
+        use tessera_protocol::id::{BOARDS_PER_MODULE, MODULES_PER_SEGMENT, POSITIONERS_PER_BOARD};
+        let sql = MIGRATIONS[0].sql;
+        for (column, count) in [
+            ("module_in_segment", MODULES_PER_SEGMENT),
+            ("board", BOARDS_PER_MODULE),
+            ("positioner", POSITIONERS_PER_BOARD),
+        ] {
+            let check = format!("CHECK ({column} BETWEEN 0 AND {})", count - 1);
+            assert!(
+                sql.contains(&check),
+                "`{check}` not in {}",
+                MIGRATIONS[0].name
+            );
+        }
+    }
+
     #[test]
     fn versions_are_consecutive() {
         for (i, m) in MIGRATIONS.iter().enumerate() {

@@ -6,6 +6,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use tessera_geometry::NodeAddress;
+use tessera_protocol::id::{BOARDS_PER_MODULE, MODULES_PER_SEGMENT, POSITIONERS_PER_BOARD};
 
 use crate::error::StoreError;
 
@@ -223,7 +224,11 @@ pub fn parse_address(s: &str) -> Option<NodeAddress> {
     let module_in_segment = u8::try_from(field('m')?).ok()?;
     let board = u8::try_from(field('b')?).ok()?;
     let positioner = u8::try_from(field('p')?).ok()?;
-    if parts.next().is_some() || module_in_segment > 11 || board > 2 || positioner > 20 {
+    if parts.next().is_some()
+        || module_in_segment >= MODULES_PER_SEGMENT
+        || board >= BOARDS_PER_MODULE
+        || positioner >= POSITIONERS_PER_BOARD
+    {
         return None;
     }
     Some(NodeAddress {
