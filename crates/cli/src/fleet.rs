@@ -8,7 +8,9 @@ use clap::{Args, Subcommand, ValueEnum};
 use tessera_geometry::JointAngles;
 use tessera_host::engine::CommandError;
 use tessera_host::fleet::discovery::{discover_segment, hex, read_uid_map};
+use tessera_host::fleet::motion::{MotionReport, PlayRefused};
 use tessera_host::fleet::{FocalPlane, PerRobot};
+use tessera_planner::PlanFile;
 use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode, NodeId};
 
 use crate::host_bus::BusArgs;
@@ -48,7 +50,8 @@ pub(crate) enum FleetCmd {
         #[arg(long, value_enum, default_value = "both")]
         axes: AxesArg,
     },
-    /// Move one robot to joint angles (no plan: only for a robot whose neighbours are clear).
+    /// Move one robot to joint angles (no plan: only for a robot whose neighbours are clear);
+    /// fails if it collides, ends braked or ends off the target.
     Goto {
         /// Robot index in the layout.
         robot: usize,
@@ -57,8 +60,9 @@ pub(crate) enum FleetCmd {
         /// Beta joint angle, deg.
         beta_deg: f64,
     },
-    /// Upload a plan (JSON from `tessera plan`, one trajectory per robot, starting where the
-    /// robots are), start every robot together, wait for the end.
+    /// Play a plan (JSON from `tessera plan --out`): refused unless it was made for this
+    /// focal plane and the independent verifier passes it from the positions read back from
+    /// the robots; then upload, start every robot together, and check every robot's end.
     Play {
         /// The plan file.
         plan: std::path::PathBuf,
@@ -68,6 +72,13 @@ pub(crate) enum FleetCmd {
     },
     /// Emergency stop: broadcast stop on every segment.
     Stop,
+    /// Joint angles of every robot as the firmware reports them, as CSV
+    /// `robot,alpha_deg,beta_deg` (the form `tessera plan --current` reads).
+    Positions {
+        /// Write the CSV here instead of standard output.
+        #[arg(short, long)]
+        out: Option<std::path::PathBuf>,
+    },
     /// Currents, supply and temperatures of every robot.
     Telemetry,
     /// Write one configuration value on every robot.
@@ -143,11 +154,144 @@ fn summarize<T>(fp: &FocalPlane, what: &str, r: &PerRobot<T>) -> usize {
     failed.len()
 }
 
+/// Prints a motion report: one line with every robot asked counted, then each robot with a
+/// problem. Returns how many robots have one.
+fn report_motion(fp: &FocalPlane, what: &str, rep: &MotionReport) -> usize {
+    let failures = rep.failures();
+    let others = failures.iter().filter(|(_, m)| !m.asked).count();
+    println!(
+        "{what}: {} of {} robots ended where commanded, unharmed{}; bus clock {:.3} s",
+        rep.ok_count(),
+        rep.asked(),
+        if others > 0 {
+            format!("; {others} robot(s) not moved by this command were hit")
+        } else {
+            String::new()
+        },
+        fp.now().as_secs_f64()
+    );
+    for (r, m) in rep.robots.iter().filter(|(_, m)| m.asked && m.ok()).take(3) {
+        if rep.asked() <= 3
+            && let Some(p) = m.position
+        {
+            println!(
+                "  robot {r}: at alpha {:.4} deg, beta {:.4} deg",
+                p.alpha_deg, p.beta_deg
+            );
+        }
+    }
+    for (r, m) in failures.iter().take(40) {
+        let name = fp.robot_ref(*r).map_or("-".into(), |x| x.to_string());
+        let why: Vec<String> = m.problems.iter().map(ToString::to_string).collect();
+        println!(
+            "  robot {r} ({name}){}: {}",
+            if m.asked {
+                ""
+            } else {
+                ", not moved by this command"
+            },
+            why.join("; ")
+        );
+    }
+    if failures.len() > 40 {
+        println!("  ... {} more", failures.len() - 40);
+    }
+    failures.len()
+}
+
+/// The end of a datum: every robot's collision reports and status bits (no pose is
+/// commanded: the datum finds it).
+fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> usize {
+    let asked: BTreeMap<usize, Option<JointAngles>> =
+        (0..fp.layout.robots.len()).map(|r| (r, None)).collect();
+    let rep = fp.finish_motion(&asked, earlier, Duration::from_secs(30));
+    report_motion(fp, "datum", &rep)
+}
+
+fn target_of(fp: &FocalPlane, robot: usize) -> tessera_host::engine::Target {
+    tessera_host::engine::Target {
+        segment: fp.robot_ref(robot).map_or(0, |r| r.segment),
+        address: fp
+            .robot_ref(robot)
+            .map_or(tessera_protocol::Address::Segment, |r| {
+                tessera_protocol::Address::Node(r.node)
+            }),
+    }
+}
+
+/// Refuses a go-to target that is not a finite pose inside the joint ranges, or a robot the
+/// layout does not have, before anything is sent.
+fn check_target(layout: &tessera_geometry::Layout, robot: usize, j: JointAngles) -> Result<()> {
+    let n = layout.robots.len();
+    if robot >= n {
+        bail!(
+            "robot {robot}: the layout `{}` has robots 0..{n}",
+            layout.name
+        );
+    }
+    let r = layout.instrument.joint_ranges;
+    for (name, v, lo, hi) in [
+        ("alpha", j.alpha_deg, r.alpha_min_deg, r.alpha_max_deg),
+        ("beta", j.beta_deg, r.beta_min_deg, r.beta_max_deg),
+    ] {
+        if !v.is_finite() {
+            bail!("{name} {v}: not a finite angle");
+        }
+        if v < lo || v > hi {
+            bail!("{name} {v} deg: outside the joint range [{lo}, {hi}] deg");
+        }
+    }
+    Ok(())
+}
+
+/// Writes every robot's joint angles as `robot,alpha_deg,beta_deg` CSV; robots that did not
+/// answer are listed on stderr and counted as failures (and left out of the file).
+fn positions(fp: &mut FocalPlane, out: Option<&std::path::Path>) -> Result<usize> {
+    let pos = fp.positions();
+    let mut csv = String::from("robot,alpha_deg,beta_deg\n");
+    let mut failed = 0;
+    for (r, p) in &pos {
+        match p {
+            Ok(p) => csv.push_str(&format!("{r},{},{}\n", p.alpha_deg, p.beta_deg)),
+            Err(e) => {
+                eprintln!("robot {r}: {e}");
+                failed += 1;
+            }
+        }
+    }
+    match out {
+        Some(path) => {
+            std::fs::write(path, &csv).with_context(|| format!("writing {}", path.display()))?;
+            println!(
+                "wrote {} of {} robots' joint angles to {}",
+                pos.len() - failed,
+                pos.len(),
+                path.display()
+            );
+        }
+        None => print!("{csv}"),
+    }
+    Ok(failed)
+}
+
 /// Runs `tessera fleet`.
 pub(crate) fn run(a: FleetArgs) -> Result<()> {
     // On the twin the robots boot without a datum: commission them (backlash compensation,
     // sequenced datum) unless this command is the datum itself or a first-boot discovery.
     let commission = !matches!(a.cmd, FleetCmd::Datum { .. } | FleetCmd::Discover { .. });
+    if let FleetCmd::Goto {
+        robot,
+        alpha_deg,
+        beta_deg,
+    } = a.cmd
+    {
+        // Before the buses open (on the twin that commissions every robot first).
+        check_target(
+            &a.bus.layout.build()?,
+            robot,
+            JointAngles::new(alpha_deg, beta_deg),
+        )?;
+    }
     let (_sim, mut fp) = a.bus.open(commission)?;
     let failed = match a.cmd {
         FleetCmd::Status { all } => {
@@ -180,52 +324,56 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         } => {
             // Both axes: the collision-free sequence (alpha, then beta with the alphas
             // aligned; `tessera_host::fleet::commission`).
+            fp.take_reports();
             let rep = fp.commission(&tessera_host::fleet::commission::CommissionConfig {
                 backlash_deg: a.bus.backlash_comp_deg.map(|b| [b, b]),
                 ..Default::default()
             });
             println!(
-                "datum (sequenced: alpha, then beta with the alphas aligned): {} of {} robots, \
-                 bus clock {:.3} s",
-                rep.ok_count(),
-                rep.robots.len(),
+                "datum (sequenced: alpha, then beta with the alphas aligned), bus clock {:.3} s",
                 rep.end_s
             );
-            let f = rep.failures();
-            for (r, stage, why) in f.iter().take(40) {
-                println!("  robot {r} at {stage}: {why}");
-            }
-            f.len()
+            let earlier: PerRobot<()> = rep
+                .robots
+                .iter()
+                .map(|(r, x)| {
+                    let res = x
+                        .as_ref()
+                        .map(|_| ())
+                        .map_err(|(stage, why)| CommandError::Unsafe {
+                            target: target_of(&fp, *r),
+                            command: tessera_protocol::CommandCode::Datum,
+                            reason: format!("at {stage}: {why}"),
+                        });
+                    (*r, res)
+                })
+                .collect();
+            datum_outcome(&mut fp, &earlier)
         }
         FleetCmd::Datum { axes } => {
             let axes = match axes {
                 AxesArg::Alpha => Axes::Alpha,
                 _ => Axes::Beta,
             };
+            fp.take_reports();
             let r = fp.datum(axes, Duration::from_secs(30));
-            summarize(&fp, "datum", &r)
+            datum_outcome(&mut fp, &r)
         }
         FleetCmd::Goto {
             robot,
             alpha_deg,
             beta_deg,
         } => {
-            let r = fp.goto(&[(robot, JointAngles::new(alpha_deg, beta_deg))]);
-            let idle = fp.wait_idle(Duration::from_secs(10));
-            let pos = fp.positions();
-            if let Some(Ok(p)) = pos.get(&robot) {
-                println!(
-                    "robot {robot} at alpha {:.4} deg, beta {:.4} deg",
-                    p.alpha_deg, p.beta_deg
-                );
-            }
-            summarize(&fp, "goto", &r) + idle.get(&robot).map_or(0, |x| usize::from(x.is_err()))
+            let target = JointAngles::new(alpha_deg, beta_deg);
+            let rep = fp.goto_and_check(&[(robot, target)], Duration::from_secs(10));
+            report_motion(&fp, "goto", &rep)
         }
         FleetCmd::Play { plan, slot } => play(&mut fp, &plan, slot)?,
         FleetCmd::Stop => {
             let r = fp.stop_all();
             summarize(&fp, "stop", &r)
         }
+        FleetCmd::Positions { out } => positions(&mut fp, out.as_deref())?,
         FleetCmd::Telemetry => {
             let t = fp.telemetry();
             let ok: Vec<_> = t.values().flatten().collect();
@@ -339,42 +487,29 @@ fn discover(
 fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let plan = tessera_planner::Plan::from_json(&text)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    if plan.trajectories.len() != fp.layout.robots.len() {
-        bail!(
-            "{}: {} trajectories for a layout of {} robots",
-            path.display(),
-            plan.trajectories.len(),
-            fp.layout.robots.len()
-        );
-    }
-    let grid = tessera_planner::WireGrid::default();
-    let plan = plan.quantize(&grid);
-    let mut ups = Vec::new();
-    for t in &plan.trajectories {
-        if t.alpha.waypoints.is_empty() && t.beta.waypoints.is_empty() {
-            continue;
+    let file =
+        PlanFile::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let (rep, upload_s) = match fp.play(&file, slot) {
+        Ok(x) => x,
+        Err(PlayRefused::Rejected(v)) => {
+            for f in v.findings.iter().take(20) {
+                println!("  {}", crate::plan::finding_text(f));
+            }
+            if v.findings.len() > 20 {
+                println!("  ... and {} more", v.findings.len() - 20);
+            }
+            bail!(
+                "{}: not played, nothing moved: the verifier rejected it from the robots' read-back positions ({} findings, listed above)",
+                path.display(),
+                v.findings.len()
+            );
         }
-        let up = tessera_host::fleet::trajectory::upload_of(t, slot, &grid)
-            .map_err(|e| anyhow::anyhow!("robot {}: {e}", t.robot))?;
-        ups.push((t.robot, up));
-    }
-    let (res, seg) = fp.upload(&ups);
-    let upload_s = seg.iter().map(|s| s.elapsed_s).fold(0.0, f64::max);
-    let mut failed = summarize(fp, &format!("upload ({upload_s:.3} s of bus time)"), &res);
-    let ok: Vec<usize> = res
-        .iter()
-        .filter(|(_, r)| r.is_ok())
-        .map(|(r, _)| *r)
-        .collect();
-    let started = fp.arm_and_start(&ok, slot);
-    failed += summarize(fp, "arm and start", &started);
-    let idle = fp.wait_idle(Duration::from_secs_f64(plan.duration_s() + 5.0));
-    failed += summarize(
-        fp,
-        &format!("motion ({:.2} s planned)", plan.duration_s()),
-        &idle,
+        Err(e) => bail!("{}: not played, nothing moved: {e}", path.display()),
+    };
+    println!(
+        "plan {}: verified from the read-back positions, uploaded in {upload_s:.3} s of bus time, {:.2} s of motion planned",
+        path.display(),
+        file.plan.duration_s()
     );
-    Ok(failed)
+    Ok(report_motion(fp, "play", &rep))
 }

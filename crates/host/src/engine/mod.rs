@@ -356,6 +356,16 @@ impl<T: Transport> SegmentEngine<T> {
         self.request_many_from(reqs, 0)
     }
 
+    /// [`Self::request_many`] of requests that may already have reached their nodes (their
+    /// replies were lost): each counts as a repeat, so a refusal that shows the earlier
+    /// attempt took effect is success ([`Answer::repeat_done`]).
+    pub fn request_many_repeat(
+        &mut self,
+        reqs: &[(NodeId, Request)],
+    ) -> Vec<Result<Answer, CommandError>> {
+        self.request_many_from(reqs, 1)
+    }
+
     /// [`Self::request_many`] where each request is already attempt `first_attempt` (the
     /// unicast repeats of a group request some nodes did not answer).
     fn request_many_from(

@@ -96,8 +96,28 @@ impl FocalPlane {
     }
 
     /// A group request on every segment, expecting every robot of the layout; answers keyed
-    /// by robot index, silent robots as timeouts.
+    /// by robot index, silent robots as timeouts. Robots silent after the engine's retries are
+    /// asked again [`REASKS`] times more where the command table allows a repeat.
     pub fn broadcast(&mut self, req: Request) -> PerRobot<crate::engine::Answer> {
+        let mut out = self.broadcast_once(req);
+        if req.command().info().repeat == tessera_protocol::Repeat::Never {
+            return out;
+        }
+        for _ in 0..REASKS {
+            let silent: Vec<(usize, Request)> = out
+                .iter()
+                .filter(|(_, a)| matches!(a, Err(CommandError::Timeout { .. })))
+                .map(|(r, _)| (*r, req))
+                .collect();
+            if silent.is_empty() {
+                break;
+            }
+            out.extend(self.unicast_repeat(&silent));
+        }
+        out
+    }
+
+    fn broadcast_once(&mut self, req: Request) -> PerRobot<crate::engine::Answer> {
         let nodes = self.nodes.clone();
         let results = self.fleet.each(|e| {
             let expected: Vec<NodeId> = nodes
@@ -151,6 +171,20 @@ impl FocalPlane {
 
     /// Per-robot unicast requests on all segments at once (pipelined inside each segment).
     pub fn unicast(&mut self, reqs: &[(usize, Request)]) -> PerRobot<crate::engine::Answer> {
+        self.unicast_as(reqs, false)
+    }
+
+    /// [`Self::unicast`] of requests that may already have reached their robots (their replies
+    /// were lost): `SegmentEngine::request_many_repeat`.
+    pub fn unicast_repeat(&mut self, reqs: &[(usize, Request)]) -> PerRobot<crate::engine::Answer> {
+        self.unicast_as(reqs, true)
+    }
+
+    fn unicast_as(
+        &mut self,
+        reqs: &[(usize, Request)],
+        repeat: bool,
+    ) -> PerRobot<crate::engine::Answer> {
         let mut per_seg: Vec<Vec<(usize, NodeId, Request)>> = vec![Vec::new(); self.fleet.len()];
         let mut out = BTreeMap::new();
         for &(robot, req) in reqs {
@@ -179,10 +213,12 @@ impl FocalPlane {
                 .cloned()
                 .unwrap_or_default();
             let reqs: Vec<(NodeId, Request)> = mine.iter().map(|x| (x.1, x.2)).collect();
-            mine.iter()
-                .map(|x| x.0)
-                .zip(e.request_many(&reqs))
-                .collect::<Vec<_>>()
+            let answers = if repeat {
+                e.request_many_repeat(&reqs)
+            } else {
+                e.request_many(&reqs)
+            };
+            mine.iter().map(|x| x.0).zip(answers).collect::<Vec<_>>()
         });
         for (robot, r) in results.into_iter().flatten() {
             out.insert(robot, r);
@@ -359,46 +395,12 @@ impl FocalPlane {
         out
     }
 
-    /// Status of every robot, robots silent to the group request asked again one by one
-    /// (status is harmless to repeat), so that a lost reply does not pass for a dead robot.
-    pub fn status_patient(&mut self) -> PerRobot<StatusReport> {
-        let mut st = self.status();
-        for _ in 0..STATUS_REASKS {
-            let silent: Vec<(usize, Request)> = st
-                .iter()
-                .filter(|(_, s)| matches!(s, Err(CommandError::Timeout { .. })))
-                .map(|(r, _)| (*r, Request::Status))
-                .collect();
-            if silent.is_empty() {
-                break;
-            }
-            for (r, a) in self.unicast(&silent) {
-                let res = a.and_then(|a| {
-                    self.expect(r, Request::Status, a, |x| match x {
-                        Reply::Status(s) => Some(s),
-                        _ => None,
-                    })
-                });
-                st.insert(r, res);
-            }
-        }
-        st
-    }
-
     /// Polls status every 50 ms of bus time until no robot moves, or `max_wait`; robots still
-    /// moving (or silent after [`Self::status_patient`]) then are errors.
+    /// moving (or silent) then are errors.
     pub fn wait_idle(&mut self, max_wait: Duration) -> PerRobot<()> {
         let start = self.now();
         loop {
             let st = self.status();
-            let moving = st
-                .values()
-                .any(|s| s.as_ref().is_ok_and(|s| s.flags.intersects(MOVING)));
-            let st = if moving && self.now().since(start) < max_wait {
-                st
-            } else {
-                self.status_patient()
-            };
             let moving: Vec<usize> = st
                 .iter()
                 .filter(|(_, s)| s.as_ref().is_ok_and(|s| s.flags.intersects(MOVING)))
@@ -480,9 +482,11 @@ impl FocalPlane {
     }
 }
 
-/// Rounds of unicast status requests to robots silent to a group status request (each
-/// itself retried by the engine).
-const STATUS_REASKS: usize = 2;
+/// Rounds of unicast repeats to robots silent to a group request after the engine's own
+/// retries (each round itself retried by the engine): with receivers losing 10 % of frames a
+/// request and its reply fail together 19 % of the time, so the engine's three attempts leave
+/// 0.7 % of robots silent to every group request, and two more rounds 2e-7.
+const REASKS: usize = 2;
 
 /// Either axis moving.
 pub const MOVING: Status =

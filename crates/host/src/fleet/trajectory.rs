@@ -30,8 +30,11 @@ const ARM_RETRIES: usize = 3;
 
 /// Robots per upload window.
 const WINDOW: usize = 24;
-/// Upload rounds (the first plus repairs).
-const ROUNDS: usize = 3;
+/// Upload rounds (the first plus repairs). Each repair sends only what is missing: the lost
+/// data frames, or only the end when just its reply was lost, so rounds are cheap; six keep a
+/// robot whose receiver loses 10 % of frames from giving up (a round of a 13-frame upload and
+/// its two replies fails for ~80 % of robots at first, the repairs for ~20 %).
+const ROUNDS: usize = 6;
 
 /// Bus figures of one segment's upload.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -306,9 +309,12 @@ fn collect_window<'a, T: Transport>(
                         timeout_ms: e.config.reply_timeout.as_millis() as u64,
                     }),
                 );
+                // Only the end again (harmless to repeat): its receipt says what, if anything,
+                // is missing, and a node that never saw the begin answers `wrong state`,
+                // which restarts the whole upload.
                 next.push(Job {
-                    todo: (0..job.upload.begin().data_frames() as u8).collect(),
-                    begin: true,
+                    todo: Vec::new(),
+                    begin: false,
                     ..*job
                 });
             }
@@ -418,8 +424,18 @@ impl FocalPlane {
         let mut armed: Vec<Vec<NodeId>> = vec![Vec::new(); self.fleet.len()];
         // A node that has just received a trajectory may still be writing it to flash and
         // refuse to arm (busy / wrong state): ask those again a few times, 30 ms apart.
+        // Robots silent after the engine's retries may have armed and lost every reply: they
+        // are asked again as repeats (an armed robot's refusal then counts as armed).
         let mut answers = self.unicast(&reqs);
         for _ in 0..ARM_RETRIES {
+            let silent: Vec<(usize, Request)> = answers
+                .iter()
+                .filter(|(_, r)| matches!(r, Err(CommandError::Timeout { .. })))
+                .filter_map(|(robot, _)| reqs.iter().find(|x| x.0 == *robot).copied())
+                .collect();
+            if !silent.is_empty() {
+                answers.extend(self.unicast_repeat(&silent));
+            }
             let again: Vec<(usize, Request)> = answers
                 .iter()
                 .filter(|(_, r)| {
