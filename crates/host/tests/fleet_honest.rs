@@ -255,3 +255,38 @@ fn lost_replies_do_not_drop_robots_that_moved() {
         }
     }
 }
+
+/// Receivers losing 10 % of frames: every upload completes (repairs re-send what is missing).
+#[test]
+fn uploads_complete_when_receivers_lose_frames() {
+    let layout = module();
+    let grid = tessera_planner::WireGrid::default();
+    for seed in 1..6 {
+        let (_sim, mut fp) = plane(
+            &layout,
+            &SimConfig {
+                rx_drop_rate: 0.1,
+                seed,
+                ..SimConfig::default()
+            },
+        );
+        let file = good_plan(&layout, &mut fp, 3);
+        let ups: Vec<_> = file
+            .plan
+            .trajectories
+            .iter()
+            .filter(|t| !t.alpha.waypoints.is_empty() || !t.beta.waypoints.is_empty())
+            .map(|t| {
+                let up = tessera_host::fleet::trajectory::upload_of(t, 0, &grid).unwrap();
+                (t.robot, up)
+            })
+            .collect();
+        let (res, _) = fp.upload(&ups);
+        let bad: Vec<String> = res
+            .iter()
+            .filter_map(|(r, x)| x.as_ref().err().map(|e| format!("robot {r}: {e}")))
+            .collect();
+        assert!(bad.is_empty(), "seed {seed}: {bad:?}");
+        assert_eq!(res.len(), ups.len());
+    }
+}

@@ -31,10 +31,12 @@ const ARM_RETRIES: usize = 3;
 /// Robots per upload window.
 const WINDOW: usize = 24;
 /// Upload rounds (the first plus repairs). Each repair sends only what is missing: the lost
-/// data frames, or only the end when just its reply was lost, so rounds are cheap; six keep a
-/// robot whose receiver loses 10 % of frames from giving up (a round of a 13-frame upload and
-/// its two replies fails for ~80 % of robots at first, the repairs for ~20 %).
-const ROUNDS: usize = 6;
+/// data frames, or only the end when just its reply was lost, so rounds are cheap (a robot
+/// that never answers costs one reply timeout per round). Ten keep a robot whose receiver
+/// loses 10 % of frames from giving up: a round of a 15-frame upload and its two replies fails
+/// for ~80 % of robots at first, a repair for ~20 %; with six, 1 robot in ~300 still gave up
+/// on the simulation.
+const ROUNDS: usize = 10;
 
 /// Bus figures of one segment's upload.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -157,7 +159,7 @@ pub fn upload_segment<T: Transport>(
             begin: true,
         })
         .collect();
-    for _round in 0..ROUNDS {
+    for round in 0..ROUNDS {
         if jobs.is_empty() {
             break;
         }
@@ -185,16 +187,16 @@ pub fn upload_segment<T: Transport>(
             if wi >= 1 {
                 collect_window(
                     e,
-                    windows[wi - 1],
-                    &sent[wi - 1],
+                    (windows[wi - 1], &sent[wi - 1]),
                     bits,
+                    round,
                     &mut results,
                     &mut next,
                 );
             }
         }
         if let (Some(w), Some(s)) = (windows.last(), sent.last()) {
-            collect_window(e, w, s, s.1, &mut results, &mut next);
+            collect_window(e, (w, s), s.1, round, &mut results, &mut next);
         }
         stats.frames += frames;
         jobs = next;
@@ -205,9 +207,9 @@ pub fn upload_segment<T: Transport>(
 
 fn collect_window<'a, T: Transport>(
     e: &mut SegmentEngine<T>,
-    jobs: &[Job<'a>],
-    sent: &WindowTickets,
+    (jobs, sent): (&[Job<'a>], &WindowTickets),
     queued_ns: u64,
+    round: usize,
     results: &mut BTreeMap<usize, Result<(), CommandError>>,
     next: &mut Vec<Job<'a>>,
 ) {
@@ -305,7 +307,7 @@ fn collect_window<'a, T: Transport>(
                     Err(CommandError::Timeout {
                         target,
                         command: tessera_protocol::CommandCode::TrajectoryEnd,
-                        attempts: 1,
+                        attempts: round as u32 + 1,
                         timeout_ms: e.config.reply_timeout.as_millis() as u64,
                     }),
                 );

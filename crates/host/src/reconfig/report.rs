@@ -135,11 +135,24 @@ impl ReconfigReport {
         self.iterations.iter().map(|i| i.time.total_s()).sum()
     }
 
-    /// The final accuracy (true where known).
+    /// The final accuracy (true where known), over the robots measured.
     pub fn final_accuracy(&self) -> Option<Accuracy> {
         self.iterations
             .last()
             .map(|i| i.truth.unwrap_or(i.measured))
+    }
+
+    /// Fraction of the robots with a target that ended within the tolerance: robots that
+    /// dropped out or were not measured count as outside (0 when no robot has a target).
+    pub fn within_of_targeted(&self) -> f64 {
+        let Some(a) = self.final_accuracy() else {
+            return 0.0;
+        };
+        if self.targeted == 0 {
+            return 0.0;
+        }
+        let inside = (a.within * a.count as f64).round();
+        inside / self.targeted as f64
     }
 
     /// The text report.
@@ -245,10 +258,20 @@ impl ReconfigReport {
         if let Some(a) = self.final_accuracy() {
             let _ = writeln!(
                 s,
-                "final: {:.2}% of {} measured robots within {} um, RMS {:.2} um, p90 {:.2} um, max {:.2} um",
-                100.0 * a.within,
-                a.count,
+                "final: {:.2}% of {} robots with a target within {} um ({} of {} measured: {}); measured robots RMS {:.2} um, p90 {:.2} um, max {:.2} um",
+                100.0 * self.within_of_targeted(),
+                self.targeted,
                 self.tolerance_um,
+                a.count,
+                self.targeted,
+                if a.count >= self.targeted {
+                    "none dropped out".to_string()
+                } else {
+                    format!(
+                        "{} dropped out or unmeasured, counted as outside",
+                        self.targeted - a.count
+                    )
+                },
                 a.rms_um,
                 a.p90_um,
                 a.max_um
@@ -481,5 +504,42 @@ mod tests {
         assert_eq!(a.max_um, 10.0);
         assert!((a.rms_um - (135.0f64 / 10.0).sqrt()).abs() < 1e-12);
         assert_eq!(Accuracy::of(&[], 5.0).count, 0);
+    }
+
+    /// 7 of 63 robots measured, all within: the summary is over the 63 asked, not the 7.
+    #[test]
+    fn final_figure_counts_every_robot_with_a_target() {
+        let measured = Accuracy::of(&[1.0; 7], 5.0);
+        let it = IterationReport {
+            index: 0,
+            moved: 7,
+            held: 0,
+            wraps: 0,
+            measured,
+            truth: None,
+            measurement: None,
+            raw_measurement: None,
+            turbulence_fit_rms_um: None,
+            estimator_iterations: 0,
+            time: TimeSplit::default(),
+            residuals: Vec::new(),
+            failures: 56,
+        };
+        let mut rep = ReconfigReport {
+            layout: "module".into(),
+            robots: 63,
+            targeted: 63,
+            tolerance_um: 5.0,
+            preload: None,
+            iterations: vec![it],
+            failures: Vec::new(),
+        };
+        assert!((rep.within_of_targeted() - 7.0 / 63.0).abs() < 1e-12);
+        let text = rep.text();
+        assert!(text.contains("final: 11.11% of 63 robots"), "{text}");
+        assert!(text.contains("56 dropped out"), "{text}");
+        assert!(!text.contains("100.00% of"), "{text}");
+        rep.targeted = 0;
+        assert_eq!(rep.within_of_targeted(), 0.0);
     }
 }
