@@ -1,8 +1,12 @@
 //! `tessera`: the command-line front end of the Tessera focal-plane software.
 //!
-//! Each subcommand group lives in its own module; `main` only parses and dispatches.
+//! Each subcommand group lives in its own module; `main` only parses and dispatches, and sets
+//! up what every command shares: the default action of a closed pipe, the Ctrl-C/SIGTERM
+//! handlers ([`interrupt`]), the log subscriber (`-v`, `RUST_LOG`) and the exit status.
 
-use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+use clap::{ArgAction, Parser, Subcommand};
 
 mod args;
 mod bus_load;
@@ -11,6 +15,7 @@ mod firmware_update;
 mod fleet;
 mod fvc;
 mod host_bus;
+mod interrupt;
 mod layout;
 mod plan;
 mod protocol;
@@ -25,6 +30,10 @@ mod update_model;
     about = "Tessera focal-plane software: firmware, twin, planning, metrology and fleet control"
 )]
 struct Cli {
+    /// More log output on standard error: -v info, -vv debug, -vvv trace (default: warnings;
+    /// RUST_LOG, e.g. `tessera_host=debug`, overrides).
+    #[arg(short, long, action = ArgAction::Count, global = true)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -77,9 +86,28 @@ enum BenchCmd {
     Plan(plan::BenchArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
-    match cli.command {
+    init_logging(cli.verbose);
+    if let Err(e) = interrupt::install() {
+        tracing::warn!("Ctrl-C will end the program without stopping the robots: {e}");
+    }
+    match dispatch(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // Sentences, outermost first: `context: cause: cause`.
+            eprintln!("error: {e:#}");
+            match e.downcast_ref::<interrupt::Interrupted>() {
+                Some(i) => ExitCode::from(i.signal.exit_status()),
+                None => ExitCode::FAILURE,
+            }
+        }
+    }
+}
+
+fn dispatch(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Protocol(cmd) => protocol::run(cmd),
         Command::Firmware(FirmwareGroup::Logic(cmd)) => firmware::run(cmd),
         Command::Firmware(FirmwareGroup::Update(a)) => firmware_update::update(a),
@@ -95,3 +123,48 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCmd::UpdateModel(a)) => update_model::run(a),
     }
 }
+
+/// Warnings and errors of every crate reach standard error; `-v` or `RUST_LOG` show more.
+fn init_logging(verbose: u8) {
+    use tracing_subscriber::filter::{LevelFilter, Targets};
+    use tracing_subscriber::prelude::*;
+    let level = match verbose {
+        0 => LevelFilter::WARN,
+        1 => LevelFilter::INFO,
+        2 => LevelFilter::DEBUG,
+        _ => LevelFilter::TRACE,
+    };
+    let filter = match std::env::var("RUST_LOG") {
+        Ok(spec) if !spec.trim().is_empty() => spec.parse::<Targets>().unwrap_or_else(|e| {
+            eprintln!("warning: RUST_LOG=`{spec}` is not a filter ({e}); using the default");
+            Targets::new().with_default(level)
+        }),
+        _ => Targets::new().with_default(level),
+    };
+    let layer = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_target(true)
+        .without_time();
+    let _ = tracing_subscriber::registry()
+        .with(layer.with_filter(filter))
+        .try_init();
+}
+
+/// A write to a closed pipe (`tessera layout wst | head -1`) ends the program quietly, as it
+/// does any Unix filter, instead of making `println!` panic: the Rust runtime ignores SIGPIPE,
+/// this puts back the default action.
+#[cfg(unix)]
+fn restore_sigpipe() {
+    // SAFETY: `signal` is called with a valid signal number and the predefined SIG_DFL
+    // disposition, which installs no handler code; it runs first in `main`, before any thread
+    // exists, so no other code observes the disposition changing. This process writes to no
+    // socket or pipe whose EPIPE it must handle: serial ports, CAN sockets and files do not
+    // raise SIGPIPE.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn restore_sigpipe() {}

@@ -1,4 +1,8 @@
-//! `tessera fvc`: render Fiber View Camera images of a layout, measure them, benchmark.
+//! `tessera fvc`: render Fiber View Camera images of a layout, measure them, find the spots of
+//! any image, benchmark.
+
+mod bench;
+mod spots;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,13 +11,15 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use tessera_geometry::{CalibrationSpread, JointAngles, Layout, Point2};
 use tessera_metrology::crb::{BoundInputs, centroid_bound_phase_averaged};
-use tessera_metrology::fits::{FitsFormat, decode_fits, encode_fits, read_fits, write_fits};
+use tessera_metrology::fits::{FitsFormat, read_fits, write_fits};
 use tessera_metrology::pipeline::{
     MeasureConfig, MeasureRequest, Measurement, RobotStatus, SpotRole, measure,
 };
 use tessera_metrology::psf::MoffatWings;
 use tessera_metrology::scene::{Scene, SceneConfig, fiducial_points, random_scene};
 use tessera_metrology::{Camera, Image};
+
+use crate::args;
 
 /// `tessera fvc` subcommands.
 #[derive(Subcommand)]
@@ -22,8 +28,10 @@ pub(crate) enum FvcCmd {
     Render(Box<RenderArgs>),
     /// Measure an FVC image: spots, centroids, fiducial transform, per-robot positions (CSV).
     Measure(Box<MeasureArgs>),
+    /// Spot centroids of any FITS image, with their uncertainties in pixels (no layout needed).
+    Spots(Box<spots::SpotsArgs>),
     /// Benchmark pixels -> per-robot positions on a full focal plane (time per stage, memory).
-    Bench(Box<BenchArgs>),
+    Bench(Box<bench::BenchArgs>),
     /// Print the camera model, PSF, noise and the centroid Cramer-Rao bound.
     Camera(Box<CameraOnlyArgs>),
 }
@@ -34,7 +42,7 @@ pub(crate) struct LayoutOpts {
     /// Layout preset (module, segment, must, wst, sdss-v) or a layout JSON file
     /// (`tessera layout NAME --json FILE`).
     #[arg(long, default_value = "module")]
-    layout: String,
+    pub(super) layout: String,
     /// Perturb the robot calibrations with this seed (the same seed at render and measure).
     #[arg(long)]
     calibration_seed: Option<u64>,
@@ -44,22 +52,22 @@ pub(crate) struct LayoutOpts {
 #[derive(Args, Clone, Default)]
 pub(crate) struct CameraOpts {
     /// Focal-plane mm per pixel.
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_f64)]
     pixel_scale_mm: Option<f64>,
     /// Spot FWHM, pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_f64)]
     fwhm_px: Option<f64>,
     /// Fraction of the spot flux in a Moffat halo (beta 3, twice the core FWHM).
-    #[arg(long)]
+    #[arg(long, value_parser = args::probability)]
     moffat_fraction: Option<f64>,
     /// Exposure time, s.
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive_seconds)]
     exposure_s: Option<f64>,
     /// Camera rotation, degrees.
-    #[arg(long)]
+    #[arg(long, value_parser = args::finite_f64, allow_negative_numbers = true)]
     rotation_deg: Option<f64>,
     /// Read noise, electrons.
-    #[arg(long)]
+    #[arg(long, value_parser = args::non_negative_f64)]
     read_noise_e: Option<f64>,
     /// No hot pixels and no cosmic rays.
     #[arg(long)]
@@ -89,14 +97,14 @@ pub(crate) struct RenderArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Fraction of dark fibres in a random scene.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     dark_fraction: f64,
     /// Render through a camera that drifted from the nominal model written in the header
     /// (0.05 deg, 1.3 px, 2e-4 scale, 10 % k1), as a real FVC does between calibrations.
     #[arg(long)]
     drift: bool,
-    /// Observation date for DATE-OBS (ISO 8601).
-    #[arg(long)]
+    /// Observation date for DATE-OBS (ISO 8601 UTC, `YYYY-MM-DD[Thh:mm:ss[.sss]]`).
+    #[arg(long, value_parser = date_obs)]
     date_obs: Option<String>,
     /// Write 32-bit floats instead of 16-bit integers.
     #[arg(long)]
@@ -122,34 +130,44 @@ pub(crate) struct MeasureArgs {
     /// columns are used). Without it robots are looked for in their whole patrol disk.
     #[arg(long)]
     targets: Option<PathBuf>,
+    #[command(flatten)]
+    noise: NoiseOpts,
     /// Output CSV (default: standard output).
     #[arg(short, long)]
     output: Option<PathBuf>,
 }
 
-/// Arguments of `tessera fvc bench`.
-#[derive(Args)]
-pub(crate) struct BenchArgs {
-    #[command(flatten)]
-    layout: LayoutOpts,
-    /// Measurement repetitions.
-    #[arg(long, default_value_t = 5)]
-    repeat: usize,
-    /// Scene and noise seed.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+/// The detector's noise model where the FITS header lacks it. A measurement needs the bias
+/// (`PEDESTAL`) and the gain (`GAIN`): without them every centroid uncertainty and the
+/// saturation limit would rest on a guess, so a file without them is refused unless given here.
+#[derive(Args, Clone, Default)]
+pub(crate) struct NoiseOpts {
+    /// Bias level, ADU (the FITS `PEDESTAL` keyword); overrides the header.
+    #[arg(long, value_parser = args::non_negative_f64)]
+    bias: Option<f64>,
+    /// Detector gain, electrons per ADU (the FITS `GAIN` keyword); overrides the header.
+    #[arg(long, value_parser = args::positive_f64)]
+    gain: Option<f64>,
+}
+
+/// `--date-obs`: a real instant in the FITS form.
+fn date_obs(s: &str) -> Result<String, String> {
+    tessera_metrology::fits::validate_date_obs(s)
+        .map(|()| s.to_string())
+        .map_err(|e| e.to_string())
 }
 
 pub(crate) fn run(cmd: FvcCmd) -> anyhow::Result<()> {
     match cmd {
         FvcCmd::Render(a) => render(*a),
         FvcCmd::Measure(a) => measure_cmd(*a),
-        FvcCmd::Bench(a) => bench(*a),
+        FvcCmd::Spots(a) => spots::run(*a),
+        FvcCmd::Bench(a) => bench::bench(*a),
         FvcCmd::Camera(a) => camera_info(*a),
     }
 }
 
-fn load_layout(o: &LayoutOpts) -> anyhow::Result<Layout> {
+pub(super) fn load_layout(o: &LayoutOpts) -> anyhow::Result<Layout> {
     let path = Path::new(&o.layout);
     let mut l = if o.layout.ends_with(".json") || path.is_file() {
         let text = std::fs::read_to_string(path)
@@ -166,7 +184,7 @@ fn load_layout(o: &LayoutOpts) -> anyhow::Result<Layout> {
 }
 
 /// The nominal camera for a layout: a square sensor covering it with a 10 mm margin.
-fn camera_for(layout: &Layout, o: &CameraOpts) -> anyhow::Result<Camera> {
+pub(super) fn camera_for(layout: &Layout, o: &CameraOpts) -> anyhow::Result<Camera> {
     let mut cam = match o.pixel_scale_mm {
         Some(s) => Camera {
             optics: tessera_metrology::optics::CameraOptics::covering_with_scale(
@@ -208,7 +226,7 @@ fn apply_opts(cam: &mut Camera, o: &CameraOpts) {
     }
 }
 
-fn drifted(cam: &Camera) -> Camera {
+pub(super) fn drifted(cam: &Camera) -> Camera {
     let mut c = cam.clone();
     c.optics.rotation_deg += 0.05;
     c.optics.pixel_scale_mm *= 1.0002;
@@ -426,20 +444,26 @@ fn measure_cmd(a: MeasureArgs) -> anyhow::Result<()> {
     if let Some((_, v, _)) = image.meta.extra.iter().find(|(k, _, _)| k == "LAYOUT") {
         let written = v.trim().trim_matches('\'').trim();
         if written != layout.name {
-            eprintln!(
-                "warning: {} was rendered for layout '{written}', measuring it as '{}'",
+            bail!(
+                "{} was rendered for layout '{written}', not '{}': its fiducials and fibres are \
+                 elsewhere, so nothing can be measured against this layout; give --layout {written}",
                 a.image.display(),
                 layout.name
             );
         }
     }
-    let mut cam = camera_for(&layout, &a.camera)?;
+    let nominal = camera_for(&layout, &a.camera)?;
+    same_geometry(&image, &nominal, &layout, a.camera.pixel_scale_mm.is_some())
+        .with_context(|| format!("measuring {}", a.image.display()))?;
+    let mut cam = nominal;
     cam.adopt_model(&image);
     cam.adopt_header(&image);
     apply_opts(&mut cam, &a.camera);
     if let Some(s) = a.camera.pixel_scale_mm {
         cam.optics.pixel_scale_mm = s;
     }
+    apply_noise(&mut cam.detector, &image, &a.noise)
+        .with_context(|| format!("measuring {}", a.image.display()))?;
     let targets = match &a.targets {
         Some(p) => Some(targets_from_csv(&layout, p)?),
         None => None,
@@ -449,13 +473,84 @@ fn measure_cmd(a: MeasureArgs) -> anyhow::Result<()> {
     if targets.is_none() {
         config.matching.match_radius_mm = 0.0;
     }
-    let m = measure(&image, &cam, &request, &config)?;
+    let m = measure(&image, &cam, &request, &config)
+        .with_context(|| format!("measuring {}", a.image.display()))?;
     let csv = measurement_csv(&m);
     match &a.output {
         Some(p) => std::fs::write(p, csv).with_context(|| format!("writing {}", p.display()))?,
         None => print!("{csv}"),
     }
     eprintln!("{}", summary(&m, &layout));
+    Ok(())
+}
+
+/// Refuse an image whose sensor or scale is not the camera this layout is measured with: its
+/// fiducials would be looked for where they are not. `scale_given`: the user stated the scale
+/// (`--pixel-scale-mm`), so the header's is not compared.
+fn same_geometry(
+    image: &Image,
+    nominal: &Camera,
+    layout: &Layout,
+    scale_given: bool,
+) -> anyhow::Result<()> {
+    let o = &nominal.optics;
+    let size_differs = image.width() != o.width_px || image.height() != o.height_px;
+    let scale = image
+        .meta
+        .pixel_scale_mm
+        .filter(|s| s.is_finite() && *s > 0.0);
+    // 1 %: a recorded scale is the model's own number, printed with every digit.
+    let scale_differs =
+        !scale_given && scale.is_some_and(|s| (s / o.pixel_scale_mm - 1.0).abs() > 0.01);
+    if size_differs || scale_differs {
+        bail!(
+            "the image is from a camera of another geometry: {} x {} px{} where the camera of layout \
+             '{}' is {} x {} px at {} mm/px; measure it with the layout it was taken of (or give \
+             --pixel-scale-mm for a camera of another scale)",
+            image.width(),
+            image.height(),
+            scale.map_or(String::new(), |s| format!(" at {s} mm/px")),
+            layout.name,
+            o.width_px,
+            o.height_px,
+            o.pixel_scale_mm
+        );
+    }
+    Ok(())
+}
+
+/// Bias and gain from the options, else from the header; neither is ever assumed.
+pub(super) fn apply_noise(
+    detector: &mut tessera_metrology::detector::Detector,
+    image: &Image,
+    o: &NoiseOpts,
+) -> anyhow::Result<()> {
+    let m = &image.meta;
+    let bias = o.bias.or(m.bias_adu.filter(|b| b.is_finite() && *b >= 0.0));
+    let gain = o
+        .gain
+        .or(m.gain_e_per_adu.filter(|g| g.is_finite() && *g > 0.0));
+    let missing: Vec<&str> = [
+        (bias.is_none(), "the bias (PEDESTAL; give --bias ADU)"),
+        (gain.is_none(), "the gain (GAIN; give --gain E_PER_ADU)"),
+    ]
+    .into_iter()
+    .filter_map(|(miss, what)| miss.then_some(what))
+    .collect();
+    if !missing.is_empty() {
+        bail!(
+            "the FITS header does not state {}: the centroid uncertainties and the saturation \
+             limit depend on it",
+            missing.join(" nor ")
+        );
+    }
+    if let (Some(b), Some(g)) = (bias, gain) {
+        let saturation = detector.saturation_adu();
+        detector.bias_adu = b;
+        detector.gain_e_per_adu = g;
+        // Keep the saturation level in ADU the header (or the default) gave.
+        detector.full_well_e = (saturation - b).max(1.0) * g;
+    }
     Ok(())
 }
 
@@ -510,7 +605,7 @@ fn measurement_csv(m: &Measurement) -> String {
     out
 }
 
-fn summary(m: &Measurement, layout: &Layout) -> String {
+pub(super) fn summary(m: &Measurement, layout: &Layout) -> String {
     let artefacts = m
         .spots
         .iter()
@@ -538,145 +633,4 @@ fn summary(m: &Measurement, layout: &Layout) -> String {
             .map_or("n/a".into(), |e| format!("{:.2} um", e * 1e3)),
         m.timings.total_s
     )
-}
-
-/// Peak resident memory of this process (Linux `VmHWM`), MB.
-fn peak_rss_mb() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-fn bench(a: BenchArgs) -> anyhow::Result<()> {
-    if a.repeat == 0 {
-        bail!("--repeat must be at least 1");
-    }
-    let layout = load_layout(&a.layout)?;
-    let nominal = camera_for(&layout, &CameraOpts::default())?;
-    let scene = random_scene(&layout, &SceneConfig::default(), a.seed)?;
-    let t = Instant::now();
-    let image =
-        drifted(&nominal).render(&scene.lit_fibres_mm(), &fiducial_points(&layout), a.seed)?;
-    let render_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let bytes = encode_fits(&image, FitsFormat::UInt16)?;
-    let encode_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let image: Image = decode_fits(&bytes)?;
-    let decode_s = t.elapsed().as_secs_f64();
-    drop(bytes);
-    let rss_before = peak_rss_mb();
-    let request =
-        MeasureRequest::from_layout(&layout, Some(&scene.targets), Some(&scene.commanded))?;
-    let mut runs = Vec::with_capacity(a.repeat);
-    let mut cpu = Vec::with_capacity(a.repeat);
-    let mut last = None;
-    for _ in 0..a.repeat {
-        let c0 = cpu_seconds();
-        let m = measure(&image, &nominal, &request, &MeasureConfig::default())?;
-        if let (Some(c0), Some(c1)) = (c0, cpu_seconds()) {
-            cpu.push(c1 - c0);
-        }
-        runs.push(m.timings);
-        last = Some(m);
-    }
-    cpu.sort_by(f64::total_cmp);
-    let Some(m) = last else { bail!("no run") };
-    let mut err = Vec::new();
-    for r in &m.robots {
-        if let Some(p) = r.position_mm {
-            let t = scene.truth[r.robot];
-            err.push((p[0] - t.x_mm).powi(2) + (p[1] - t.y_mm).powi(2));
-        }
-    }
-    let rms_um = (err.iter().sum::<f64>() / err.len().max(1) as f64).sqrt() * 1e3;
-    let med = |f: fn(&tessera_metrology::pipeline::StageTimings) -> f64| {
-        let mut v: Vec<f64> = runs.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        (v[v.len() / 2], v[0])
-    };
-    println!(
-        "fvc bench: layout {} ({} robots, {} fiducials), image {} x {} px ({:.0} MB f32), {} threads",
-        layout.name,
-        layout.robots.len(),
-        layout.fiducials.len(),
-        image.width(),
-        image.height(),
-        image.memory_bytes() as f64 / 1e6,
-        rayon_threads()
-    );
-    println!(
-        "  render {render_s:.2} s, FITS encode {encode_s:.2} s, decode {decode_s:.2} s (16-bit, {:.0} MB)",
-        (image.width() * image.height() * 2) as f64 / 1e6
-    );
-    println!("  measure, median (min) of {} runs:", a.repeat);
-    for (name, f) in [
-        (
-            "background",
-            (|t: &tessera_metrology::pipeline::StageTimings| t.background_s) as fn(&_) -> f64,
-        ),
-        ("detection", |t| t.detection_s),
-        ("centroids", |t| t.centroids_s),
-        ("fiducials+transform", |t| t.transform_s),
-        ("matching+IK", |t| t.matching_s),
-        ("total", |t| t.total_s),
-    ] {
-        let (m, lo) = med(f);
-        println!("    {name:<20} {:8.1} ms ({:.1})", m * 1e3, lo * 1e3);
-    }
-    if let Some(c) = cpu.get(cpu.len() / 2) {
-        println!(
-            "    {:<20} {:8.1} ms (process CPU time, all threads; wall time on an idle machine ~ CPU / threads)",
-            "CPU",
-            c * 1e3
-        );
-    }
-    if let Ok(load) = std::fs::read_to_string("/proc/loadavg") {
-        println!(
-            "  load average during the run: {}",
-            load.split_whitespace()
-                .take(3)
-                .collect::<Vec<_>>()
-                .join(" ")
-        );
-    }
-    println!("  {}", summary(&m, &layout).replace('\n', "\n  "));
-    println!(
-        "  position error vs truth: {rms_um:.2} um RMS (2-D) over {} robots",
-        err.len()
-    );
-    let fitted: Vec<usize> = m
-        .spots
-        .iter()
-        .map(|s| s.spot.fit_iterations)
-        .filter(|i| *i > 0)
-        .collect();
-    println!(
-        "  LM iterations per fit: mean {:.2}, max {}",
-        fitted.iter().sum::<usize>() as f64 / fitted.len().max(1) as f64,
-        fitted.iter().max().unwrap_or(&0)
-    );
-    println!(
-        "  peak RSS: {:.0} MB before measuring (image + render buffers), {:.0} MB after",
-        rss_before.unwrap_or(f64::NAN),
-        peak_rss_mb().unwrap_or(f64::NAN)
-    );
-    Ok(())
-}
-
-/// CPU time (user + system, all threads) of this process from `/proc/self/stat`, seconds.
-/// Linux reports it in USER_HZ ticks, 100 per second on x86-64 and arm64.
-fn cpu_seconds() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // fields after the parenthesised command name; utime and stime are fields 14 and 15
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let utime: f64 = f.get(11)?.parse().ok()?;
-    let stime: f64 = f.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
-}
-
-fn rayon_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
