@@ -67,6 +67,13 @@ pub(crate) struct UpdateModelArgs {
     unicast_sample: u16,
 }
 
+impl UpdateModelArgs {
+    /// The image length to model: `--image-bytes`, or the largest image the slot holds.
+    fn image_len(&self) -> usize {
+        self.image_bytes.unwrap_or(layout::APPLICATION_IMAGE_MAX) as usize
+    }
+}
+
 /// Bits of a frame on the bus, interframe space included.
 fn bits(f: &Frame) -> u64 {
     u64::from(frame_bits(f).with_interframe())
@@ -267,8 +274,7 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
     if a.segments == 0 {
         bail!("--segments must be at least 1");
     }
-    let len = a.image_bytes.unwrap_or(layout::APPLICATION_IMAGE_MAX);
-    let image = make_image(len as usize, a.seed).context("--image-bytes")?;
+    let image = make_image(a.image_len(), a.seed).context("--image-bytes")?;
     let ids: Vec<NodeId> = NodeId::all().take(usize::from(a.nodes)).collect();
     let m = model(&image, &ids)?;
     let raw_s = secs(m.raw_bits);
@@ -419,5 +425,28 @@ fn human(s: f64) -> String {
         format!("{:.1} min", s / 60.0)
     } else {
         format!("{s:.3} s")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cmd {
+        #[command(flatten)]
+        args: UpdateModelArgs,
+    }
+
+    #[test]
+    fn the_default_image_fills_the_application_slot_and_one_byte_more_is_refused() {
+        let a = Cmd::try_parse_from(["update-model"]).unwrap().args;
+        let len = a.image_len();
+        assert_eq!(len, layout::APPLICATION_IMAGE_MAX as usize);
+        let img = make_image(len, a.seed).unwrap();
+        assert_eq!(img.len(), len);
+        assert!(make_image(len + 1, a.seed).is_err());
     }
 }

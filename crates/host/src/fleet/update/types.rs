@@ -55,9 +55,9 @@ impl UpdateProgress for NoProgress {
 /// Why an update could not start or finish.
 #[derive(Debug, thiserror::Error)]
 pub enum UpdateError {
-    /// The image itself is unusable.
-    #[error("firmware image refused: {0}")]
-    Image(#[from] ImageError),
+    /// The image itself is unusable (or no node's slot could take it): nothing was sent.
+    #[error("firmware image refused, no node was touched: {0}")]
+    Image(ImageError),
     /// Interrupted; run the same command again to resume.
     #[error(
         "update interrupted after {chunks_sent} chunks; run the same update again to resume (the nodes keep what they received)"
@@ -68,6 +68,12 @@ pub enum UpdateError {
         /// The partial report.
         report: Box<UpdateReport>,
     },
+}
+
+impl From<ImageError> for UpdateError {
+    fn from(e: ImageError) -> Self {
+        Self::Image(e)
+    }
 }
 
 /// What happened on one segment.
