@@ -12,6 +12,8 @@
 
 use std::time::Instant;
 
+use crate::args;
+
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use rand::{Rng, RngCore, SeedableRng};
@@ -43,18 +45,18 @@ const SESSION: u8 = 7;
 #[derive(Args)]
 pub(crate) struct UpdateModelArgs {
     /// Nodes on the segment (paper: at most 756 = 12 modules x 3 boards x 21).
-    #[arg(long, default_value_t = 756)]
+    #[arg(long, default_value_t = 756, value_parser = args::positive_count::<u16>)]
     nodes: u16,
     /// Image size in bytes, header included (default: the largest image the application slot
     /// holds, `tessera_firmware::layout::APPLICATION_IMAGE_MAX`).
     #[arg(long)]
     image_bytes: Option<u32>,
     /// Segments updated in parallel, each on its own bus (WST: ~32,000 positioners = 40).
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = args::positive_count::<u32>)]
     segments: u32,
     /// Probability that a node misses a chunk frame, independently per node and frame
     /// (pessimistic: CAN retransmits corrupted frames; real losses are resets and overruns).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     loss: f64,
     /// Seed of the image bytes and of the losses.
     #[arg(long, default_value_t = 1)]
@@ -63,7 +65,7 @@ pub(crate) struct UpdateModelArgs {
     #[arg(long)]
     model_only: bool,
     /// Nodes simulated for the one-at-a-time unicast figure (scaled to all nodes).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = args::positive_count::<u16>)]
     unicast_sample: u16,
 }
 
@@ -268,11 +270,8 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
             a.nodes
         );
     }
-    if !(0.0..1.0).contains(&a.loss) {
-        bail!("--loss {} must be a probability in [0, 1)", a.loss);
-    }
-    if a.segments == 0 {
-        bail!("--segments must be at least 1");
+    if a.loss >= 1.0 {
+        bail!("--loss 1 loses every chunk: no update can finish; give a probability below 1");
     }
     let image = make_image(a.image_len(), a.seed).context("--image-bytes")?;
     let ids: Vec<NodeId> = NodeId::all().take(usize::from(a.nodes)).collect();
