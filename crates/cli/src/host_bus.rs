@@ -13,7 +13,7 @@ use tessera_host::fleet::FocalPlane;
 use tessera_host::fleet::commission::CommissionConfig;
 use tessera_host::sim::{ErrorSources, SimConfig, SimFocalPlane};
 use tessera_host::transport::candump::Recorder;
-use tessera_host::transport::slcan::{PosixSerial, Slcan};
+use tessera_host::transport::slcan::Slcan;
 use tessera_host::transport::socketcan::SocketCan;
 use tessera_host::twin::{TwinConfig, TwinFocalPlane};
 
@@ -64,7 +64,7 @@ pub(crate) struct BusArgs {
     /// Buses: `twin` (the default: the digital twin, the real firmware in every MCU on motor,
     /// gear, sensing and bus physics, in virtual time), `sim` (the host's protocol-level
     /// simulation: virtual positioners that answer the protocol but do NOT run the firmware;
-    /// fast, for scale experiments), `socketcan:can0,can1,...` or `slcan:/dev/ttyACM0,...`
+    /// fast, for scale experiments), `socketcan:can0,can1,...` or `slcan:/dev/ttyACM0[?baud=N&bitrate=N],...`
     /// (one interface per segment of the layout, in order).
     #[arg(long, default_value = "twin")]
     pub(crate) bus: String,
@@ -253,10 +253,11 @@ impl BusArgs {
             (None, v)
         } else if let Some(list) = self.bus.strip_prefix("slcan:") {
             let mut v: Vec<Box<dyn Transport>> = Vec::new();
-            for (i, path) in list.split(',').enumerate() {
-                let io = PosixSerial::open(path.trim())
-                    .with_context(|| format!("opening serial device {path}"))?;
-                v.push(Box::new(Slcan::open(&format!("slcan{i}"), io, 1_000_000)?));
+            for (i, spec) in list.split(',').enumerate() {
+                v.push(Box::new(Slcan::open_spec(
+                    &format!("slcan{i}"),
+                    spec.trim(),
+                )?));
             }
             (None, v)
         } else {

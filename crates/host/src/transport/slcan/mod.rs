@@ -1,272 +1,310 @@
-//! slcan: the Lawicel ASCII protocol spoken by common USB-CAN adapters (CANable, CANUSB,
-//! USBtin, ...) over a serial device.
+//! slcan: the Lawicel ASCII protocol spoken by common USB-CAN adapters (CANable, CANtact,
+//! CANUSB, USBtin, ...) over a serial device.
 //!
-//! Commands end with a carriage return; the adapter answers `\r` (done) or BEL `\x07` (error):
+//! Commands end with a carriage return; the adapter answers `\r` (done) or BEL `\x07` (error,
+//! or a command the firmware does not implement):
 //!
-//! | command | meaning |
-//! |---|---|
-//! | `S8` | bit rate 1 Mbit/s (`S0`..`S8` = 10 k, 20 k, 50 k, 100 k, 125 k, 250 k, 500 k, 800 k, 1 M) |
-//! | `O` / `C` | open / close the CAN channel |
-//! | `Z1` / `Z0` | append / do not append a 16-bit millisecond timestamp to received frames |
-//! | `F` | read status flags: answer `Fxx\r` |
-//! | `V` | version: answer `Vhhss\r` |
-//! | `T iiiiiiii l dd..` | send an extended frame (8 hex id digits, length, data); answer `Z\r` |
-//! | `t iii l dd..` | send a standard frame; answer `z\r` |
+//! | command | meaning | Lawicel CANUSB | CANable / CANtact slcan firmware |
+//! |---|---|---|---|
+//! | `S8` | bit rate 1 Mbit/s (`S0`..`S8` = 10 k, 20 k, 50 k, 100 k, 125 k, 250 k, 500 k, 800 k, 1 M) | yes | yes (`S7` = 750 k) |
+//! | `O` / `C` | open / close the CAN channel | yes (`C` refused when closed) | yes |
+//! | `Z1` / `Z0` | append / do not append a 16-bit millisecond timestamp to received frames | yes | BEL |
+//! | `F` | read status flags: answer `Fxx\r` | yes | BEL |
+//! | `V` | version | `Vhhss\r` | `<git hash> <remote>\r` then `\r` |
+//! | `T iiiiiiii l dd..` | send an extended frame (8 hex id digits, length, data) | answer `Z\r` | answer `\r` |
+//! | `t iii l dd..` | send a standard frame | answer `z\r` | answer `\r` |
+//!
+//! Sources: the Lawicel CANUSB manual ("ASCII commands"); the CANable firmware's
+//! `slcan_parse_str` (normaldotcom/canable-fw), which answers every command it does not know,
+//! `Z` and `F` among them, with BEL.
 //!
 //! Received frames arrive as the same `T`/`t` lines, with 4 more hex digits when timestamps
 //! are on (milliseconds, wrapping at 60,000). Tessera uses extended frames only; standard
 //! frames from other equipment on the bus are skipped and counted.
 //!
+//! [`Slcan::open`] sends `C` (an adapter left open refuses `S`), `V`, `S<rate>`, `Z0`, `O`:
+//! `S` and `O` must succeed; `V` and `Z0` are optional and a refusal is kept as a note
+//! ([`Slcan::notes`]). `C` is sent again when the transport is dropped, so that a normal exit
+//! and an unwinding Ctrl-C leave the adapter off the bus. A transmission the adapter refuses
+//! (its channel closed, its buffer full, bus-off) is an error of the next call, naming the
+//! adapter and the frame.
+//!
 //! [`SlcanCodec`] is the pure text codec, [`Slcan`] the transport over any [`SerialIo`]
 //! ([`PosixSerial`] for `/dev/ttyACM0`), and [`emulator`] an adapter in software: it bridges a
-//! serial device (the far side of a pseudo-terminal) to any [`Transport`], which is how the
-//! tests run slcan end to end against a simulated segment.
+//! serial device (the far side of a pseudo-terminal) to any [`Transport`], in the dialect of a
+//! Lawicel or a CANable adapter.
 
+mod codec;
 pub mod emulator;
+mod exit_guard;
 pub mod serial;
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use tessera_protocol::Frame;
 
-pub use serial::{PosixSerial, SerialIo};
+pub use codec::{SlcanCodec, SlcanEvent, bitrate_code};
+pub use serial::{DEFAULT_BAUD, PosixSerial, SERIAL_BAUDS, SerialIo};
 
 use super::{TimedFrame, Transport, TransportError, WallClock};
 use crate::time::BusTime;
 
-/// One thing an slcan adapter (or host) sent, decoded.
+/// How an slcan adapter is set up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SlcanEvent {
-    /// A received extended frame, with the adapter's millisecond timestamp if enabled.
-    Frame(Frame, Option<u16>),
-    /// A standard (11-bit) frame: not Tessera traffic.
-    StandardFrame,
-    /// `\r`: the last command succeeded.
-    Ack,
-    /// BEL: the last command failed.
-    Nack,
-    /// `Z\r` / `z\r`: a frame was queued for transmission.
-    TxAck,
-    /// `Fxx\r`: status flags (bit 0 receive FIFO full, 1 transmit FIFO full, 2 error warning,
-    /// 3 data overrun, 5 error passive, 6 arbitration lost, 7 bus error).
-    Status(u8),
-    /// `V....\r` or `N....\r`: version or serial number text.
-    Info([u8; 8], usize),
-    /// A line that is none of the above (the text, truncated).
-    Garbage([u8; 16], usize),
+pub struct SlcanConfig {
+    /// CAN bit rate, bit/s (Tessera: 1,000,000).
+    pub bitrate: u32,
+    /// Serial rate of the device, baud (UART adapters; USB CDC adapters ignore it).
+    pub serial_baud: u32,
 }
 
-/// Encodes commands and decodes the byte stream of an slcan link.
-#[derive(Debug, Default)]
-pub struct SlcanCodec {
-    line: Vec<u8>,
-}
-
-fn hex(v: u32, digits: usize, out: &mut String) {
-    for i in (0..digits).rev() {
-        let d = (v >> (4 * i)) & 0xF;
-        out.push(char::from_digit(d, 16).unwrap_or('0').to_ascii_uppercase());
+impl Default for SlcanConfig {
+    fn default() -> Self {
+        Self {
+            bitrate: tessera_protocol::timing::BITRATE,
+            serial_baud: DEFAULT_BAUD,
+        }
     }
 }
 
-fn parse_hex(s: &[u8]) -> Option<u32> {
-    if s.is_empty() || s.len() > 8 {
-        return None;
-    }
-    s.iter().try_fold(0u32, |acc, c| {
-        Some((acc << 4) | char::from(*c).to_digit(16)?)
-    })
-}
-
-impl SlcanCodec {
-    /// A codec with an empty line buffer.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// The `T` command that sends `frame` (without the trailing `\r`).
-    pub fn encode_frame(frame: &Frame) -> String {
-        let mut s = String::with_capacity(1 + 8 + 1 + 16);
-        s.push('T');
-        hex(frame.id(), 8, &mut s);
-        hex(frame.len() as u32, 1, &mut s);
-        for b in frame.data() {
-            hex(u32::from(*b), 2, &mut s);
-        }
-        s
-    }
-
-    /// Parses a `T`/`t` line (without `\r`): the frame and the optional timestamp.
-    pub fn parse_frame_line(line: &[u8]) -> Option<SlcanEvent> {
-        let (kind, rest) = line.split_first()?;
-        let id_len = match kind {
-            b'T' => 8,
-            b't' => 3,
-            _ => return None,
-        };
-        let id = parse_hex(rest.get(..id_len)?)?;
-        let dlc = parse_hex(rest.get(id_len..id_len + 1)?)? as usize;
-        if dlc > 8 {
-            return None;
-        }
-        let data_hex = rest.get(id_len + 1..id_len + 1 + 2 * dlc)?;
-        let tail = rest.get(id_len + 1 + 2 * dlc..)?;
-        let ts = match tail.len() {
-            0 => None,
-            4 => Some(parse_hex(tail)? as u16),
-            _ => return None,
-        };
-        if *kind == b't' {
-            return Some(SlcanEvent::StandardFrame);
-        }
-        let mut data = [0u8; 8];
-        for (d, pair) in data.iter_mut().zip(data_hex.chunks_exact(2)) {
-            *d = parse_hex(pair)? as u8;
-        }
-        let frame = Frame::new(id, data.get(..dlc)?).ok()?;
-        Some(SlcanEvent::Frame(frame, ts))
-    }
-
-    /// Feeds bytes from the adapter; calls `out` for every complete event.
-    pub fn feed(&mut self, bytes: &[u8], mut out: impl FnMut(SlcanEvent)) {
-        for &b in bytes {
-            match b {
-                0x07 => {
-                    self.line.clear();
-                    out(SlcanEvent::Nack);
+impl SlcanConfig {
+    /// Splits a device spec `DEVICE[?baud=N][&bitrate=N]` (as in `--bus
+    /// slcan:/dev/ttyUSB0?baud=921600`) into the device path and its settings; what is not
+    /// given keeps the default (115200 baud, 1 Mbit/s).
+    pub fn parse_spec(spec: &str) -> Result<(&str, Self), String> {
+        let (path, query) = spec.split_once('?').unwrap_or((spec, ""));
+        let mut config = Self::default();
+        for pair in query.split('&').filter(|p| !p.is_empty()) {
+            let (key, value) = pair
+                .split_once('=')
+                .ok_or_else(|| format!("`{pair}` in `{spec}` is not key=value"))?;
+            let n: u32 = value
+                .parse()
+                .map_err(|_| format!("{key}={value} in `{spec}`: not a whole number"))?;
+            match key {
+                "baud" if SERIAL_BAUDS.contains(&n) => config.serial_baud = n,
+                "baud" => return Err(format!("baud={n}: use one of {SERIAL_BAUDS:?}")),
+                "bitrate" if bitrate_code(n).is_some() => config.bitrate = n,
+                "bitrate" => {
+                    return Err(format!(
+                        "bitrate={n}: slcan knows 10000, 20000, 50000, 100000, 125000, 250000, \
+                         500000, 750000/800000 and 1000000 bit/s (Tessera runs at 1000000)"
+                    ));
                 }
-                b'\r' | b'\n' => {
-                    if b == b'\n' && self.line.is_empty() {
-                        continue;
-                    }
-                    let ev = Self::decode_line(&self.line);
-                    self.line.clear();
-                    out(ev);
+                _ => {
+                    return Err(format!(
+                        "unknown setting `{key}` in `{spec}` (baud, bitrate)"
+                    ));
                 }
-                _ if self.line.len() < 64 => self.line.push(b),
-                _ => {}
             }
         }
-    }
-
-    fn decode_line(line: &[u8]) -> SlcanEvent {
-        match line.first() {
-            None => SlcanEvent::Ack,
-            Some(b'z' | b'Z') if line.len() == 1 => SlcanEvent::TxAck,
-            Some(b'T' | b't') => {
-                Self::parse_frame_line(line).unwrap_or_else(|| Self::garbage(line))
-            }
-            Some(b'F') if line.len() == 3 => line
-                .get(1..3)
-                .and_then(parse_hex)
-                .map_or_else(|| Self::garbage(line), |v| SlcanEvent::Status(v as u8)),
-            Some(b'V' | b'v' | b'N') => {
-                let mut b = [0u8; 8];
-                let n = line.len().min(8);
-                b[..n].copy_from_slice(&line[..n]);
-                SlcanEvent::Info(b, n)
-            }
-            _ => Self::garbage(line),
+        if path.is_empty() {
+            return Err(format!("`{spec}` names no serial device"));
         }
-    }
-
-    fn garbage(line: &[u8]) -> SlcanEvent {
-        let mut b = [0u8; 16];
-        let n = line.len().min(16);
-        b[..n].copy_from_slice(&line[..n]);
-        SlcanEvent::Garbage(b, n)
+        Ok((path, config))
     }
 }
 
-/// The `S` digit for a bit rate.
-pub fn bitrate_code(bitrate: u32) -> Option<u8> {
-    Some(match bitrate {
-        10_000 => 0,
-        20_000 => 1,
-        50_000 => 2,
-        100_000 => 3,
-        125_000 => 4,
-        250_000 => 5,
-        500_000 => 6,
-        800_000 => 7,
-        1_000_000 => 8,
-        _ => return None,
-    })
+/// A command sent and not answered yet (the adapter answers in order).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outstanding {
+    Frame(Frame),
+    Flags,
 }
 
-/// A CAN segment reached through an slcan adapter.
-pub struct Slcan<S: SerialIo> {
-    name: String,
-    io: S,
-    codec: SlcanCodec,
-    clock: WallClock,
-    rx: std::collections::VecDeque<TimedFrame>,
-    pending_acks: usize,
-    /// Standard frames seen and skipped.
-    pub standard_frames: u64,
-    /// Adapter refusals (BEL) to frame transmissions.
-    pub tx_refused: u64,
-    last_status: Option<u8>,
+/// How the adapter answered a setup command.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Answer {
+    Done(Vec<String>),
+    Refused,
+    Silent,
 }
+
+/// At most this many transmissions wait for their answer; beyond, the oldest is forgotten
+/// (an adapter that never answers transmissions).
+const MAX_OUTSTANDING: usize = 4096;
 
 /// How long the adapter gets to answer a setup command.
 const SETUP_TIMEOUT: Duration = Duration::from_millis(500);
 
+/// A CAN segment reached through an slcan adapter.
+pub struct Slcan<S: SerialIo> {
+    name: String,
+    device: String,
+    adapter: Option<String>,
+    bitrate: u32,
+    exit_guard: Option<exit_guard::ExitGuard>,
+    io: Option<S>,
+    codec: SlcanCodec,
+    clock: WallClock,
+    rx: VecDeque<TimedFrame>,
+    outstanding: VecDeque<Outstanding>,
+    refused: Option<Frame>,
+    flags: Option<Option<u8>>,
+    notes: Vec<String>,
+    /// Standard and remote frames seen and skipped.
+    pub standard_frames: u64,
+    /// Adapter refusals (BEL) to frame transmissions.
+    pub tx_refused: u64,
+}
+
+impl Slcan<PosixSerial> {
+    /// Opens the serial device at `path` with `config.serial_baud` and sets the adapter up.
+    pub fn open_device(
+        name: &str,
+        path: &str,
+        config: &SlcanConfig,
+    ) -> Result<Self, TransportError> {
+        let io =
+            PosixSerial::open_at(path, config.serial_baud).map_err(|e| TransportError::Open {
+                what: format!("{name} ({path})"),
+                reason: e.to_string(),
+            })?;
+        Self::open_with(name, path, io, config)
+    }
+
+    /// Opens a device spec `DEVICE[?baud=N][&bitrate=N]` (see [`SlcanConfig::parse_spec`]).
+    pub fn open_spec(name: &str, spec: &str) -> Result<Self, TransportError> {
+        let (path, config) =
+            SlcanConfig::parse_spec(spec).map_err(|reason| TransportError::Open {
+                what: name.to_owned(),
+                reason,
+            })?;
+        Self::open_device(name, path, &config)
+    }
+}
+
 impl<S: SerialIo> Slcan<S> {
-    /// Sets the adapter up (`C`, `S<rate>`, `Z0`, `O`) and returns the transport. Fails if
-    /// the adapter refuses or does not answer, with a message naming the command.
+    /// Sets the adapter up at `bitrate` and returns the transport. Fails if the adapter
+    /// refuses or does not answer `S` or `O`, with a message naming the command.
     pub fn open(name: &str, io: S, bitrate: u32) -> Result<Self, TransportError> {
-        let code = bitrate_code(bitrate).ok_or_else(|| TransportError::Open {
+        let config = SlcanConfig {
+            bitrate,
+            ..SlcanConfig::default()
+        };
+        Self::open_with(name, "serial device", io, &config)
+    }
+
+    /// Sets up the adapter behind `io` (`device` names it in messages).
+    pub fn open_with(
+        name: &str,
+        device: &str,
+        io: S,
+        config: &SlcanConfig,
+    ) -> Result<Self, TransportError> {
+        let code = bitrate_code(config.bitrate).ok_or_else(|| TransportError::Open {
             what: name.to_owned(),
-            reason: format!("slcan has no bit-rate code for {bitrate} bit/s (use 1000000)"),
+            reason: format!(
+                "slcan has no bit-rate code for {} bit/s (use 1000000)",
+                config.bitrate
+            ),
         })?;
         let mut s = Self {
             name: name.to_owned(),
-            io,
+            device: device.to_owned(),
+            adapter: None,
+            bitrate: config.bitrate,
+            exit_guard: None,
+            io: Some(io),
             codec: SlcanCodec::new(),
             clock: WallClock::start(),
-            rx: Default::default(),
-            pending_acks: 0,
+            rx: VecDeque::new(),
+            outstanding: VecDeque::new(),
+            refused: None,
+            flags: None,
+            notes: Vec::new(),
             standard_frames: 0,
             tx_refused: 0,
-            last_status: None,
         };
-        // Close first (an adapter left open refuses S), ignoring the answer; then configure.
-        s.write_line("C")?;
-        let _ = s.wait_answer("C");
-        for cmd in [format!("S{code}"), "Z0".to_owned(), "O".to_owned()] {
-            s.write_line(&cmd)?;
-            s.wait_answer(&cmd)?;
+        // Close first (an adapter left open refuses S); a closed Lawicel refuses C: ignore it.
+        s.exchange("C")?;
+        s.identify()?;
+        s.required(&format!("S{code}"))?;
+        s.optional(
+            "Z0",
+            "it has no adapter timestamps; frames are stamped when they reach the host",
+        )?;
+        s.required("O")?;
+        s.exit_guard =
+            s.io.as_ref()
+                .and_then(SerialIo::raw_fd)
+                .map(exit_guard::ExitGuard::register);
+        for n in &s.notes {
+            tracing::info!(interface = %s.name, device = %s.device, "{n}");
         }
         Ok(s)
     }
 
-    /// Reads the adapter's status flags (`F`).
+    /// The adapter's version text (`V` answer), if it gave one.
+    pub fn adapter(&self) -> Option<&str> {
+        self.adapter.as_deref()
+    }
+
+    /// What the setup tolerated (optional commands the adapter does not implement).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// Reads the adapter's status flags (`F`). Adapters without `F` (CANable) give an error
+    /// saying so.
     pub fn status_flags(&mut self) -> Result<u8, TransportError> {
-        self.last_status = None;
+        self.flags = None;
+        self.push_outstanding(Outstanding::Flags);
         self.write_line("F")?;
         let deadline = self.clock.now() + SETUP_TIMEOUT;
-        while self.last_status.is_none() {
-            if !self.pump(deadline)? {
+        while self.flags.is_none() {
+            if !self.pump(deadline)? && self.clock.now() >= deadline {
                 return Err(self.no_answer("F"));
             }
         }
-        Ok(self.last_status.unwrap_or(0))
+        match self.flags.take().flatten() {
+            Some(f) => Ok(f),
+            None => Err(TransportError::Protocol {
+                what: self.name.clone(),
+                reason: format!(
+                    "{} does not implement `F` (status flags; answered BEL)",
+                    self.describe()
+                ),
+            }),
+        }
     }
 
     /// Closes the channel (`C`) and returns the serial device.
     pub fn close(mut self) -> Result<S, TransportError> {
         self.write_line("C")?;
-        Ok(self.io)
+        self.exit_guard = None;
+        self.io.take().ok_or_else(|| self.gone())
+    }
+
+    /// "adapter `V1013` on /dev/ttyACM0", or without a version, "the adapter on ...".
+    fn describe(&self) -> String {
+        match &self.adapter {
+            Some(v) => format!("adapter `{v}` on {}", self.device),
+            None => format!("the adapter on {} (no version reported)", self.device),
+        }
+    }
+
+    fn gone(&self) -> TransportError {
+        TransportError::Closed(self.name.clone())
     }
 
     fn no_answer(&self, cmd: &str) -> TransportError {
         TransportError::Protocol {
             what: self.name.clone(),
             reason: format!(
-                "adapter did not answer `{cmd}` within {} ms: is this an slcan device, and is it powered?",
+                "{} did not answer `{cmd}` within {} ms: is this an slcan device, is it powered, \
+                 and is the serial rate right?",
+                self.describe(),
                 SETUP_TIMEOUT.as_millis()
             ),
+        }
+    }
+
+    fn io_error(&self, source: std::io::Error) -> TransportError {
+        TransportError::Io {
+            what: self.name.clone(),
+            source,
         }
     }
 
@@ -274,48 +312,113 @@ impl<S: SerialIo> Slcan<S> {
         let mut bytes = Vec::with_capacity(cmd.len() + 1);
         bytes.extend_from_slice(cmd.as_bytes());
         bytes.push(b'\r');
-        self.io
-            .write_all(&bytes)
-            .map_err(|source| TransportError::Io {
-                what: self.name.clone(),
-                source,
-            })
+        let r = match self.io.as_mut() {
+            Some(io) => io.write_all(&bytes),
+            None => return Err(self.gone()),
+        };
+        r.map_err(|e| self.io_error(e))
     }
 
-    /// Waits for the `\r` or BEL answering a setup command.
-    fn wait_answer(&mut self, cmd: &str) -> Result<(), TransportError> {
+    fn read_some(&mut self, deadline: BusTime) -> Result<Vec<SlcanEvent>, TransportError> {
+        let mut buf = [0u8; 4096];
+        let timeout = self.clock.until(deadline);
+        let r = match self.io.as_mut() {
+            Some(io) => io.read_until(&mut buf, timeout),
+            None => return Err(self.gone()),
+        };
+        let n = r.map_err(|e| self.io_error(e))?;
+        let mut evs = Vec::new();
+        self.codec
+            .feed(buf.get(..n).unwrap_or(&[]), |e| evs.push(e));
+        Ok(evs)
+    }
+
+    /// Sends a setup command and waits for its answer. Text lines before the answer are
+    /// returned with it; a Lawicel version line (`Vhhss`) is itself the answer.
+    fn exchange(&mut self, cmd: &str) -> Result<Answer, TransportError> {
+        self.write_line(cmd)?;
         let deadline = self.clock.now() + SETUP_TIMEOUT;
-        let mut answer = None;
-        while answer.is_none() {
-            let mut buf = [0u8; 256];
-            let n = self
-                .io
-                .read_until(&mut buf, self.clock.until(deadline))
-                .map_err(|source| TransportError::Io {
-                    what: self.name.clone(),
-                    source,
-                })?;
-            if n == 0 {
-                return Err(self.no_answer(cmd));
+        let mut text = Vec::new();
+        loop {
+            if self.clock.now() >= deadline {
+                return Ok(if text.is_empty() {
+                    Answer::Silent
+                } else {
+                    Answer::Done(text)
+                });
             }
-            let mut evs = Vec::new();
-            self.codec.feed(&buf[..n], |e| evs.push(e));
-            for e in evs {
+            let mut answer = None;
+            for e in self.read_some(deadline)? {
+                if answer.is_some() {
+                    // What follows the answer in the same read (received frames) is traffic.
+                    self.handle(e);
+                    continue;
+                }
                 match e {
-                    SlcanEvent::Ack => answer = Some(true),
-                    SlcanEvent::Nack => answer = Some(false),
+                    SlcanEvent::Ack => answer = Some(Answer::Done(std::mem::take(&mut text))),
+                    SlcanEvent::Nack => answer = Some(Answer::Refused),
+                    SlcanEvent::Text(t) => {
+                        let lawicel_version = cmd == "V" && t.len() == 5 && t.starts_with('V');
+                        text.push(t);
+                        if lawicel_version {
+                            answer = Some(Answer::Done(std::mem::take(&mut text)));
+                        }
+                    }
                     other => self.handle(other),
                 }
             }
+            if let Some(a) = answer {
+                return Ok(a);
+            }
         }
-        if answer == Some(true) {
-            Ok(())
-        } else {
-            Err(TransportError::Protocol {
+    }
+
+    fn required(&mut self, cmd: &str) -> Result<(), TransportError> {
+        match self.exchange(cmd)? {
+            Answer::Done(_) => Ok(()),
+            Answer::Silent => Err(self.no_answer(cmd)),
+            Answer::Refused => Err(TransportError::Protocol {
                 what: self.name.clone(),
-                reason: format!("adapter refused `{cmd}` (BEL)"),
-            })
+                reason: format!("{} refused `{cmd}` (BEL)", self.describe()),
+            }),
         }
+    }
+
+    fn optional(&mut self, cmd: &str, consequence: &str) -> Result<(), TransportError> {
+        let why = match self.exchange(cmd)? {
+            Answer::Done(_) => return Ok(()),
+            Answer::Refused => "answered BEL",
+            Answer::Silent => "no answer",
+        };
+        let note = format!(
+            "{} does not implement `{cmd}` ({why}): {consequence}",
+            self.describe()
+        );
+        self.notes.push(note);
+        Ok(())
+    }
+
+    fn identify(&mut self) -> Result<(), TransportError> {
+        match self.exchange("V")? {
+            Answer::Done(text) => {
+                self.adapter = text.into_iter().find(|t| !t.trim().is_empty());
+            }
+            Answer::Refused | Answer::Silent => {}
+        }
+        if self.adapter.is_none() {
+            self.notes.push(format!(
+                "the adapter on {} reports no version (`V`)",
+                self.device
+            ));
+        }
+        Ok(())
+    }
+
+    fn push_outstanding(&mut self, o: Outstanding) {
+        if self.outstanding.len() >= MAX_OUTSTANDING {
+            self.outstanding.pop_front();
+        }
+        self.outstanding.push_back(o);
     }
 
     fn handle(&mut self, e: SlcanEvent) {
@@ -325,17 +428,29 @@ impl<S: SerialIo> Slcan<S> {
                 frame,
             }),
             SlcanEvent::StandardFrame => self.standard_frames += 1,
-            SlcanEvent::TxAck => self.pending_acks = self.pending_acks.saturating_sub(1),
-            SlcanEvent::Nack => {
-                self.pending_acks = self.pending_acks.saturating_sub(1);
-                self.tx_refused += 1;
-                tracing::warn!(interface = %self.name, "slcan adapter refused a frame (BEL)");
+            // Lawicel answers a transmission `Z\r`, CANable a bare `\r`.
+            SlcanEvent::TxAck | SlcanEvent::Ack => {
+                if matches!(self.outstanding.front(), Some(Outstanding::Frame(_))) {
+                    self.outstanding.pop_front();
+                }
             }
-            SlcanEvent::Status(s) => self.last_status = Some(s),
-            SlcanEvent::Ack | SlcanEvent::Info(..) => {}
-            SlcanEvent::Garbage(b, n) => tracing::warn!(
+            SlcanEvent::Status(s) => {
+                if self.outstanding.front() == Some(&Outstanding::Flags) {
+                    self.outstanding.pop_front();
+                }
+                self.flags = Some(Some(s));
+            }
+            SlcanEvent::Nack => match self.outstanding.pop_front() {
+                Some(Outstanding::Frame(f)) => {
+                    self.tx_refused += 1;
+                    self.refused.get_or_insert(f);
+                }
+                Some(Outstanding::Flags) => self.flags = Some(None),
+                None => tracing::warn!(interface = %self.name, "unexpected BEL from the adapter"),
+            },
+            SlcanEvent::Text(t) => tracing::warn!(
                 interface = %self.name,
-                line = %String::from_utf8_lossy(&b[..n]),
+                line = %t,
                 "unexpected slcan line"
             ),
         }
@@ -343,20 +458,42 @@ impl<S: SerialIo> Slcan<S> {
 
     /// Reads what the adapter sent before `deadline`; false if nothing came.
     fn pump(&mut self, deadline: BusTime) -> Result<bool, TransportError> {
-        let mut buf = [0u8; 4096];
-        let n = self
-            .io
-            .read_until(&mut buf, self.clock.until(deadline))
-            .map_err(|source| TransportError::Io {
-                what: self.name.clone(),
-                source,
-            })?;
-        let mut evs = Vec::new();
-        self.codec.feed(&buf[..n], |e| evs.push(e));
+        let evs = self.read_some(deadline)?;
+        let any = !evs.is_empty();
         for e in evs {
             self.handle(e);
         }
-        Ok(n > 0)
+        Ok(any)
+    }
+
+    /// The error for a transmission the adapter refused, once.
+    fn check_refusal(&mut self) -> Result<(), TransportError> {
+        match self.refused.take() {
+            None => Ok(()),
+            Some(f) => Err(TransportError::Protocol {
+                what: self.name.clone(),
+                reason: format!(
+                    "{} refused to transmit {f} (BEL; {} refusal(s) so far): its CAN channel is \
+                     not open, its transmit buffer is full, or it is bus-off. Check the cabling, \
+                     the 120 ohm termination and that every node runs at {} bit/s",
+                    self.describe(),
+                    self.tx_refused,
+                    self.bitrate
+                ),
+            }),
+        }
+    }
+}
+
+impl<S: SerialIo> Drop for Slcan<S> {
+    /// Takes the adapter off the bus (`C`), best effort: a normal exit and an unwinding Ctrl-C
+    /// both come through here.
+    fn drop(&mut self) {
+        if let Some(io) = self.io.as_mut() {
+            let _ = io.write_all(b"C\r");
+        }
+        // Unregister before the descriptor closes (the field order would too; this says so).
+        self.exit_guard = None;
     }
 }
 
@@ -368,80 +505,21 @@ impl<S: SerialIo> Transport for Slcan<S> {
         self.clock.now()
     }
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        self.check_refusal()?;
         let line = SlcanCodec::encode_frame(frame);
-        self.pending_acks += 1;
+        self.push_outstanding(Outstanding::Frame(*frame));
         self.write_line(&line)
     }
     fn recv_until(&mut self, deadline: BusTime) -> Result<Option<TimedFrame>, TransportError> {
         loop {
+            self.check_refusal()?;
             if let Some(f) = self.rx.pop_front() {
                 return Ok(Some(f));
             }
             if !self.pump(deadline)? && self.clock.now() >= deadline {
+                self.check_refusal()?;
                 return Ok(None);
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn encodes_extended_frames() {
-        let f = Frame::new(0x0C8A_4C10, &[0x01, 0xAB]).unwrap();
-        assert_eq!(SlcanCodec::encode_frame(&f), "T0C8A4C10201AB");
-        let e = Frame::new(0x1FFF_FFFF, &[]).unwrap();
-        assert_eq!(SlcanCodec::encode_frame(&e), "T1FFFFFFF0");
-    }
-
-    #[test]
-    fn decodes_a_stream() {
-        let mut c = SlcanCodec::new();
-        let mut evs = Vec::new();
-        c.feed(
-            b"\r\x07Z\rT0C8A4C10201AB\rT000000101010203\rt1230\rF08\rV1013\rXYZ\r",
-            |e| evs.push(e),
-        );
-        c.feed(b"T00000001", |e| evs.push(e));
-        c.feed(b"1FF\r", |e| evs.push(e));
-        let f = Frame::new(0x0C8A_4C10, &[0x01, 0xAB]).unwrap();
-        assert_eq!(evs[0], SlcanEvent::Ack);
-        assert_eq!(evs[1], SlcanEvent::Nack);
-        assert_eq!(evs[2], SlcanEvent::TxAck);
-        assert_eq!(evs[3], SlcanEvent::Frame(f, None));
-        // 1 data byte, then a timestamp 0x0203.
-        assert_eq!(
-            evs[4],
-            SlcanEvent::Frame(Frame::new(0x10, &[0x01]).unwrap(), Some(0x0203))
-        );
-        assert_eq!(evs[5], SlcanEvent::StandardFrame);
-        assert_eq!(evs[6], SlcanEvent::Status(0x08));
-        assert!(matches!(evs[7], SlcanEvent::Info(_, 5)));
-        assert!(matches!(evs[8], SlcanEvent::Garbage(_, 3)));
-        assert_eq!(
-            evs[9],
-            SlcanEvent::Frame(Frame::new(1, &[0xFF]).unwrap(), None)
-        );
-    }
-
-    #[test]
-    fn timestamps_are_parsed() {
-        let e = SlcanCodec::parse_frame_line(b"T000000102AABBEA5F").unwrap();
-        assert_eq!(
-            e,
-            SlcanEvent::Frame(Frame::new(0x10, &[0xAA, 0xBB]).unwrap(), Some(0xEA5F))
-        );
-        assert!(
-            SlcanCodec::parse_frame_line(b"T0000001090000").is_none(),
-            "dlc 9"
-        );
-        assert!(
-            SlcanCodec::parse_frame_line(b"T3000000000").is_none(),
-            "id > 29 bits"
-        );
-        assert_eq!(bitrate_code(1_000_000), Some(8));
-        assert_eq!(bitrate_code(333), None);
     }
 }

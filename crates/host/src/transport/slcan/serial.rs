@@ -2,11 +2,50 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
-use std::os::fd::{AsFd, OwnedFd};
+use std::os::fd::{AsFd, AsRawFd, OwnedFd, RawFd};
 use std::time::Duration;
 
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 use nix::sys::termios::{self, BaudRate, SetArg};
+
+/// The serial rate used unless told otherwise (the rate of the Lawicel CANUSB's UART and what
+/// python-can assumes; USB CDC adapters such as the CANable ignore it).
+pub const DEFAULT_BAUD: u32 = 115_200;
+
+/// Serial rates a POSIX serial device can be set to here, baud.
+pub const SERIAL_BAUDS: &[u32] = &[
+    9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 921_600, 1_000_000,
+    2_000_000, 3_000_000,
+];
+
+fn baud_rate(baud: u32) -> io::Result<BaudRate> {
+    Ok(match baud {
+        9_600 => BaudRate::B9600,
+        19_200 => BaudRate::B19200,
+        38_400 => BaudRate::B38400,
+        57_600 => BaudRate::B57600,
+        115_200 => BaudRate::B115200,
+        230_400 => BaudRate::B230400,
+        #[cfg(target_os = "linux")]
+        460_800 => BaudRate::B460800,
+        #[cfg(target_os = "linux")]
+        500_000 => BaudRate::B500000,
+        #[cfg(target_os = "linux")]
+        921_600 => BaudRate::B921600,
+        #[cfg(target_os = "linux")]
+        1_000_000 => BaudRate::B1000000,
+        #[cfg(target_os = "linux")]
+        2_000_000 => BaudRate::B2000000,
+        #[cfg(target_os = "linux")]
+        3_000_000 => BaudRate::B3000000,
+        _ => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("no serial rate of {baud} baud: use one of {SERIAL_BAUDS:?}"),
+            ));
+        }
+    })
+}
 
 /// A byte stream with a read timeout: what an slcan link needs from a serial port.
 pub trait SerialIo: Send {
@@ -15,6 +54,11 @@ pub trait SerialIo: Send {
     fn read_until(&mut self, buf: &mut [u8], timeout: Option<Duration>) -> io::Result<usize>;
     /// Writes every byte.
     fn write_all(&mut self, bytes: &[u8]) -> io::Result<()>;
+    /// The operating-system descriptor, if there is one: it lets an interrupted process take
+    /// the adapter off the bus (see `exit_guard`).
+    fn raw_fd(&self) -> Option<RawFd> {
+        None
+    }
 }
 
 /// A POSIX serial device (`/dev/ttyACM0`, `/dev/ttyUSB0`, a pseudo-terminal) in raw mode.
@@ -26,16 +70,25 @@ impl PosixSerial {
     /// Opens `path` and puts it in raw 8N1 mode at 115200 baud (USB CDC adapters ignore the
     /// baud rate; UART adapters such as the CANUSB need it).
     pub fn open(path: &str) -> io::Result<Self> {
+        Self::open_at(path, DEFAULT_BAUD)
+    }
+
+    /// Opens `path` in raw 8N1 mode at `baud` (one of [`SERIAL_BAUDS`]).
+    pub fn open_at(path: &str, baud: u32) -> io::Result<Self> {
+        let rate = baud_rate(baud)?;
         let file = OpenOptions::new().read(true).write(true).open(path)?;
-        Self::from_fd(file.into())
+        Self::configure(file, rate)
     }
 
     /// Wraps an already open descriptor (one side of a pseudo-terminal) and sets raw mode.
     pub fn from_fd(fd: OwnedFd) -> io::Result<Self> {
-        let file = File::from(fd);
+        Self::configure(File::from(fd), BaudRate::B115200)
+    }
+
+    fn configure(file: File, rate: BaudRate) -> io::Result<Self> {
         let mut t = termios::tcgetattr(file.as_fd()).map_err(io::Error::from)?;
         termios::cfmakeraw(&mut t);
-        termios::cfsetspeed(&mut t, BaudRate::B115200).map_err(io::Error::from)?;
+        termios::cfsetspeed(&mut t, rate).map_err(io::Error::from)?;
         termios::tcsetattr(file.as_fd(), SetArg::TCSANOW, &t).map_err(io::Error::from)?;
         Ok(Self { file })
     }
@@ -100,5 +153,9 @@ impl SerialIo for PosixSerial {
     fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
         self.file.write_all(bytes)?;
         self.file.flush()
+    }
+
+    fn raw_fd(&self) -> Option<RawFd> {
+        Some(self.file.as_raw_fd())
     }
 }
