@@ -14,6 +14,7 @@ mod layout;
 mod plan;
 mod protocol;
 mod reconfigure;
+mod slcan;
 mod twin;
 mod update_model;
 
@@ -52,6 +53,9 @@ enum Command {
     Fleet(fleet::FleetArgs),
     /// Segment capacity analysis from the protocol's real frame sizes.
     BusLoad(bus_load::BusLoadArgs),
+    /// Tessera as an slcan USB-CAN adapter on a pseudo-terminal, for standard CAN tools.
+    #[command(subcommand)]
+    Slcan(slcan::SlcanCmd),
     /// Benchmarks and models whose figures BENCHMARKS.md records.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -91,6 +95,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(BenchCmd::Plan(a)) => plan::bench(a),
         Command::Fvc(cmd) => fvc::run(cmd),
         Command::Twin(cmd) => twin::run(cmd),
+        Command::Slcan(cmd) => slcan::run(cmd),
         Command::Bench(BenchCmd::UpdateModel(a)) => update_model::run(a),
     }
 }

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::{SerialIo, SlcanCodec, SlcanEvent};
+use super::{PosixSerial, SerialIo, SlcanCodec, SlcanEvent};
 use crate::time::BusTime;
 use crate::transport::{Transport, TransportError};
 
@@ -172,6 +172,36 @@ impl Adapter {
             }
             _ => Ok(false),
         }
+    }
+}
+
+/// A pseudo-terminal for the emulated adapter: the adapter speaks on `master`, a CAN tool
+/// opens [`Pty::path`] as it would `/dev/ttyACM0`.
+pub struct Pty {
+    /// The adapter's side.
+    pub master: PosixSerial,
+    /// The device path of the tool's side (`/dev/pts/N`).
+    pub path: String,
+    /// Held open so that a tool closing the device does not hang the adapter's side up: the
+    /// next tool can open it again.
+    _slave: std::os::fd::OwnedFd,
+}
+
+impl Pty {
+    /// Opens a pseudo-terminal pair in raw mode.
+    pub fn open() -> std::io::Result<Self> {
+        let pair = nix::pty::openpty(None, None).map_err(std::io::Error::from)?;
+        let path = nix::unistd::ttyname(&pair.slave)
+            .map_err(std::io::Error::from)?
+            .to_string_lossy()
+            .into_owned();
+        // The line settings are the slave's; raw mode on the master sets them for both.
+        let master = PosixSerial::from_fd(pair.master)?;
+        Ok(Self {
+            master,
+            path,
+            _slave: pair.slave,
+        })
     }
 }
 

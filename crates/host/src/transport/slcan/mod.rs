@@ -125,6 +125,10 @@ enum Answer {
 /// (an adapter that never answers transmissions).
 const MAX_OUTSTANDING: usize = 4096;
 
+/// How long the link must stay silent after `C` before setup goes on (an adapter answers a
+/// command within a few milliseconds; USB CDC adapters batch their output every 1 ms).
+const STALE_QUIET: Duration = Duration::from_millis(30);
+
 /// How long the adapter gets to answer a setup command.
 const SETUP_TIMEOUT: Duration = Duration::from_millis(500);
 
@@ -219,6 +223,7 @@ impl<S: SerialIo> Slcan<S> {
         };
         // Close first (an adapter left open refuses S); a closed Lawicel refuses C: ignore it.
         s.exchange("C")?;
+        s.drain_stale()?;
         s.identify()?;
         s.required(&format!("S{code}"))?;
         s.optional(
@@ -369,6 +374,27 @@ impl<S: SerialIo> Slcan<S> {
             }
             if let Some(a) = answer {
                 return Ok(a);
+            }
+        }
+    }
+
+    /// Discards what the adapter still sends after `C`: frames received while a previous
+    /// session left it open and answers meant for that session (a pty served by `tessera slcan
+    /// serve` keeps them for the next tool), so that each setup command gets its own answer.
+    fn drain_stale(&mut self) -> Result<(), TransportError> {
+        let give_up = self.clock.now() + SETUP_TIMEOUT;
+        let mut buf = [0u8; 4096];
+        loop {
+            let now = self.clock.now();
+            let quiet = Some(STALE_QUIET.min(give_up.since(now)));
+            let r = match self.io.as_mut() {
+                Some(io) => io.read_until(&mut buf, quiet),
+                None => return Err(self.gone()),
+            };
+            if r.map_err(|e| self.io_error(e))? == 0 || now >= give_up {
+                self.codec = SlcanCodec::new();
+                self.rx.clear();
+                return Ok(());
             }
         }
     }
