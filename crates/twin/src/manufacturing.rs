@@ -359,7 +359,7 @@ mod tests {
             .iter()
             .fold((f64::MAX, f64::MIN), |(l, h), b| (l.min(*b), h.max(*b)));
         assert!(
-            lo >= 0.3 && lo < 0.35 && hi <= 1.5 && hi > 1.45,
+            (0.3..0.35).contains(&lo) && hi <= 1.5 && hi > 1.45,
             "{lo} {hi}"
         );
         let k: Vec<f64> = parts

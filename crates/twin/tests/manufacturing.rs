@@ -1,4 +1,5 @@
 //! Each robot its own part, the firmware only the nominal one.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
 use tessera_firmware::config::Config;
 use tessera_twin::board::{Board, BoardConfig, POSITIONERS};
