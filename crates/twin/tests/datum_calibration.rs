@@ -161,3 +161,48 @@ fn how_the_lead_moves_with_the_conditions() {
         assert!(sd < 3.0, "{name}: sd {sd:.2}");
     }
 }
+
+/// Joint-degree zero errors (firmware zero minus true zero) of every datum on `boards`
+/// boards of `cfg`, with the firmware's default lead; and the failed datums.
+fn zero_errors(cfg: &BoardConfig, boards: u64) -> (Vec<f64>, usize) {
+    let (l, failed) = leads(cfg, boards, 0.0);
+    let default = f64::from(tessera_firmware::config::AxisConfig::default().datum_peak_lead_deg);
+    let ratio = tessera_twin::params::GearParams::orbray_337().ratio;
+    (l.iter().map(|x| (x - default) / ratio).collect(), failed)
+}
+
+/// Absolute datum error across the manufacturing spread: every robot its own motor, gear,
+/// stops and frictions (the adversarial world, without backlash so that the true zero is
+/// defined), datumed with the firmware's one default lead, fitted on the nominal robot. The
+/// error is the firmware's joint zero minus the true one: the lead's shift with each robot's
+/// stop stiffness, load angle and friction, plus its stop's own angle (printed apart).
+#[test]
+fn across_the_spread_one_default_lead_leaves_a_per_robot_datum_error() {
+    let mut cfg = no_backlash();
+    cfg.spread = tessera_twin::World::Adversarial.axis_spread();
+    cfg.spread.backlash_deg = tessera_twin::Tolerance::Exact;
+    let boards = if cfg!(feature = "slow-tests") { 6 } else { 1 };
+    let um = |deg: f64| deg.to_radians() * 3.6e3;
+    let mut lead_only = cfg.clone();
+    lead_only.spread.stop_angle_deg = tessera_twin::Tolerance::Exact;
+    let mut all = None;
+    for (name, c) in [("stops placed exactly", &lead_only), ("full spread", &cfg)] {
+        let (joint, failed) = zero_errors(c, boards);
+        let (mean, sd) = mean_sd(&joint);
+        let worst = joint.iter().fold(0.0f64, |w, x| w.max(x.abs()));
+        eprintln!(
+            "adversarial datum zero error, {name}, over {} datums ({failed} failed): mean \
+             {mean:.3} deg, sd {sd:.3} deg ({:.1} um at 3.6 mm), worst {worst:.3} deg ({:.1} um)",
+            joint.len(),
+            um(sd),
+            um(worst)
+        );
+        all = Some((sd, worst, failed, joint.len()));
+    }
+    let (sd, worst, failed, n) = all.unwrap();
+    // Bounded on both sides: the spread must show (the stops alone are +/- 0.2 deg), and the
+    // datum must still find the stop (no robot a full pole pitch, 1/337 turn, off).
+    assert!(sd > 0.02, "no spread: {sd:.3} deg");
+    assert!(worst < 1.0, "a datum far off its stop: {worst:.3} deg");
+    assert!(failed * 10 <= n + failed, "{failed} failed datums");
+}
