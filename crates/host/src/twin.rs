@@ -213,3 +213,41 @@ impl TwinFocalPlane {
         fp.unicast(&reqs)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn module() -> Layout {
+        Layout::preset("module").unwrap()
+    }
+
+    #[test]
+    fn the_host_gets_the_catalogue_backlash_never_a_robots_own() {
+        let cfg = TwinConfig {
+            world: World::Adversarial,
+            ..TwinConfig::default()
+        };
+        let tw = TwinFocalPlane::new(&module(), &cfg).unwrap();
+        assert_eq!(tw.nominal_backlash_deg, [1.0, 1.0]);
+        let truth = tw.true_backlash_deg();
+        assert_eq!(truth.len(), 63);
+        assert!(truth.iter().flatten().all(|b| (0.3..=1.5).contains(b)));
+        assert!(truth.iter().flatten().any(|b| (b - 1.0).abs() > 0.2));
+        // A true play set for every robot stays the twin's: the host still gets the catalogue.
+        let cfg = TwinConfig {
+            backlash_deg: Some(1.5),
+            ..cfg
+        };
+        let tw = TwinFocalPlane::new(&module(), &cfg).unwrap();
+        assert_eq!(tw.nominal_backlash_deg, [1.0, 1.0]);
+        assert!(tw.true_backlash_deg().iter().flatten().all(|b| *b == 1.5));
+    }
+
+    #[test]
+    fn the_ideal_world_is_the_nominal_part() {
+        let tw = TwinFocalPlane::new(&module(), &TwinConfig::default()).unwrap();
+        assert_eq!(tw.world, World::Ideal);
+        assert!(tw.true_backlash_deg().iter().flatten().all(|b| *b == 1.0));
+    }
+}
