@@ -17,8 +17,15 @@
 //! logic erases only from [`crate::Positioner::on_idle`] when no axis moves, and the brown-out
 //! save only programs into a page that is already erased.
 
-/// Base address of the internal flash in the Cortex-M address map.
+/// Base address of the internal flash in the Cortex-M address map (RM0440 2.2.2).
+#[cfg(not(feature = "qemu-mps2"))]
 pub const FLASH_BASE: u32 = 0x0800_0000;
+/// Base address of the flash model of the QEMU boot-chain build (`crates/firmware/qemu`): the
+/// same map placed at the 16 MB PSRAM of QEMU's `mps2-an386` (0x2100_0000, QEMU
+/// `hw/arm/mps2.c`), the machine RAM that QEMU can back with a file, so the flash survives a
+/// killed QEMU. Nothing else in the layout changes.
+#[cfg(feature = "qemu-mps2")]
+pub const FLASH_BASE: u32 = 0x2100_0000;
 /// Total size of the flash in bytes.
 pub const FLASH_SIZE: u32 = 128 * 1024;
 /// Erase granularity.
