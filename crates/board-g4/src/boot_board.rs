@@ -24,7 +24,7 @@
 //! The IWDG keeps running (it cannot be stopped); the application re-times it within
 //! microseconds of its reset handler. The reset flags in RCC_CSR are left for the application.
 
-use cortex_m::peripheral::{NVIC, SCB};
+use cortex_m::peripheral::SCB;
 use stm32g4xx_hal::can::CanExt;
 use stm32g4xx_hal::gpio::GpioExt;
 use stm32g4xx_hal::rcc::{Rcc, RccExt};
@@ -38,6 +38,7 @@ use tessera_protocol::{Frame, NodeId};
 use crate::can::{Acceptance, CanPort};
 use crate::config::{BOOT_SYSCLK_HZ, BOOT_US_PRESCALER, HARDWARE_ID, REBOOT_DRAIN_US};
 use crate::flash::{InternalFlash, Writable};
+use crate::handover::{clear_nvic_word, jump};
 use crate::system::{self, BackupRegister, Iwdg, Reboot};
 use crate::timebase::MicroClock;
 
@@ -179,38 +180,6 @@ impl BootBoard {
         rcc.cr()
             .modify(|_, w| w.pllon().clear_bit().hseon().clear_bit());
         jump(&mut self.scb, APPLICATION_VECTOR_TABLE)
-    }
-}
-
-/// Disables and un-pends the 32 interrupt lines of NVIC word `word` (ICER, ICPR).
-#[allow(unsafe_code)]
-fn clear_nvic_word(word: usize) {
-    // SAFETY: ICER and ICPR are write-1-to-clear: disabling and un-pending interrupts cannot
-    // break a Rust invariant (no handler will run for them), and interrupts are masked here.
-    unsafe {
-        let nvic = &*NVIC::PTR;
-        nvic.icer[word].write(u32::MAX);
-        nvic.icpr[word].write(u32::MAX);
-    }
-}
-
-/// Sets VTOR and branches to the application whose vector table is at `table`.
-#[allow(unsafe_code)]
-fn jump(scb: &mut SCB, table: u32) -> ! {
-    // SAFETY: `table` is `layout::APPLICATION_VECTOR_TABLE`, the only address the bootloader
-    // returns in `StartApplication`, and only after the image there verified (header, link
-    // address = this table, hardware id, body CRC-32, whole-image CRC-32): its first word is
-    // the application's initial stack pointer and its second its reset vector. The table is
-    // 512-byte aligned as VTOR requires (asserted in layout.rs). Every peripheral and NVIC
-    // line the bootloader used is reset or disabled, so re-enabling interrupts cannot run a
-    // bootloader handler; `bootload` loads MSP and branches, so no Rust frame of the
-    // bootloader is used afterwards.
-    unsafe {
-        scb.vtor.write(table);
-        cortex_m::asm::dsb();
-        cortex_m::asm::isb();
-        cortex_m::interrupt::enable();
-        cortex_m::asm::bootload(table as *const u32)
     }
 }
 

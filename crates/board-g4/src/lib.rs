@@ -77,6 +77,7 @@ pub mod boot_board;
 pub mod can;
 pub mod config;
 pub mod flash;
+pub mod handover;
 pub mod pwm;
 pub mod system;
 pub mod timebase;

@@ -1,0 +1,267 @@
+//! The application: [`Positioner`] on the mock CAN and the flash model, started by the
+//! bootloader. Its first instructions check the hand-over as the CPU sees it (`VTOR`, `MSP`,
+//! the reset vector, no enabled or pending interrupt, SysTick stopped) and announce the
+//! version compiled into this binary, so the harness knows which code runs, not only which
+//! header the slot holds (`identify` reports the header's version).
+
+use core::sync::atomic::{AtomicBool, Ordering};
+
+use cortex_m::peripheral::{NVIC, SYST, syst::SystClkSource};
+use tessera_firmware::flash::{Flash, FlashError};
+use tessera_firmware::hw::{
+    Axis, CanTx, CanTxError, CdsSample, Clock, CurrentAdc, Monitors, PhaseDuties, PhasePwm,
+    ResetCause, System, TickRate, Watchdog,
+};
+use tessera_firmware::layout::{self, APPLICATION_DATA, APPLICATION_VECTOR_TABLE};
+use tessera_firmware::{Config, Positioner};
+use tessera_protocol::{FirmwareVersion, Frame};
+
+use crate::boot_board::{START_STAMP, system_reset};
+use crate::flash::{self, FlashModel};
+use crate::link::{self, Link, Record};
+use crate::mps2::{self, NVIC_WORDS, RESET_SOFTWARE, backup};
+
+/// 2 kHz control tick from the 25 MHz SysTick (paper, "Application firmware").
+const TICK_RELOAD: u32 = mps2::SYSCLK_HZ / 2000 - 1;
+
+static TICK: AtomicBool = AtomicBool::new(false);
+
+/// The SysTick handler's work: one control tick is due.
+pub fn on_systick() {
+    TICK.store(true, Ordering::Release);
+}
+
+/// What the CPU shows right after the jump.
+#[derive(Debug, Clone, Copy)]
+pub struct Handover {
+    /// `SCB.VTOR`.
+    pub vtor: u32,
+    /// `MSP` on entry to `main`.
+    pub msp: u32,
+    /// Word 0 of the table `VTOR` points at (initial stack pointer).
+    pub table_sp: u32,
+    /// Word 1 (reset vector).
+    pub table_reset: u32,
+    /// This binary's reset handler (thumb bit set).
+    pub own_reset: u32,
+    /// `NVIC.ISER` and `ISPR` ORed over every word.
+    pub nvic_enabled: u32,
+    /// As above, pending.
+    pub nvic_pending: u32,
+    /// `SYST.CSR` enable and interrupt bits, and `ICSR.PENDSTSET`.
+    pub systick_live: bool,
+    /// `PRIMASK` was clear (interrupts enabled by the jump).
+    pub interrupts_enabled: bool,
+}
+
+impl Handover {
+    /// Reads the state; call first thing in `main`.
+    #[allow(unsafe_code)]
+    pub fn read() -> Self {
+        unsafe extern "C" {
+            fn Reset() -> !;
+        }
+        let vtor = mps2::read(0xE000_ED08);
+        let nvic = NVIC::PTR;
+        let (mut en, mut pend) = (0, 0);
+        for w in 0..NVIC_WORDS {
+            // SAFETY: reads of NVIC registers (always mapped, no side effect).
+            unsafe {
+                en |= (*nvic).iser[w].read();
+                pend |= (*nvic).ispr[w].read();
+            }
+        }
+        let csr = mps2::read(0xE000_E010);
+        let icsr = mps2::read(0xE000_ED04);
+        // SAFETY: VTOR points at a vector table (checked against the slot address below
+        // before anything else relies on it); reading its first two words has no side effect.
+        let (table_sp, table_reset) = unsafe {
+            (
+                core::ptr::read_volatile(vtor as *const u32),
+                core::ptr::read_volatile((vtor + 4) as *const u32),
+            )
+        };
+        Self {
+            vtor,
+            msp: cortex_m::register::msp::read(),
+            table_sp,
+            table_reset,
+            own_reset: Reset as *const () as u32,
+            nvic_enabled: en,
+            nvic_pending: pend,
+            systick_live: csr & 0b11 != 0 || icsr & (1 << 26) != 0,
+            interrupts_enabled: cortex_m::register::primask::read().is_inactive(),
+        }
+    }
+
+    /// The first check that fails, or `None`.
+    pub fn failure(&self) -> Option<&'static str> {
+        let slot_end = layout::FLASH_BASE + layout::APPLICATION.end_offset();
+        if self.vtor != APPLICATION_VECTOR_TABLE {
+            Some("VTOR is not the application's vector table")
+        } else if self.table_reset != self.own_reset {
+            Some("reset vector at VTOR is not this binary's reset handler")
+        } else if !(APPLICATION_VECTOR_TABLE..slot_end).contains(&(self.own_reset & !1)) {
+            Some("reset handler outside the application slot")
+        } else if self.msp > self.table_sp || self.table_sp - self.msp > 1024 {
+            Some("MSP is not just below the application's initial stack pointer")
+        } else if self.nvic_enabled != 0 || self.nvic_pending != 0 {
+            Some("an NVIC line is still enabled or pending")
+        } else if self.systick_live {
+            Some("SysTick still running or pending")
+        } else if !self.interrupts_enabled {
+            Some("interrupts still masked")
+        } else {
+            None
+        }
+    }
+}
+
+/// The application's board.
+pub struct AppBoard {
+    flash: FlashModel,
+    reset: ResetCause,
+    reboot: bool,
+}
+
+impl PhasePwm for AppBoard {
+    fn set_duties(&mut self, _axis: Axis, _duties: PhaseDuties) {}
+    fn brake(&mut self, _axis: Axis) {}
+    fn outputs_off(&mut self, _axis: Axis) {}
+}
+impl CurrentAdc for AppBoard {
+    /// No conversion (pairs = 0): the logic keeps its last value; there is no motor here.
+    fn dc_link(&mut self, _axis: Axis) -> CdsSample {
+        CdsSample::default()
+    }
+}
+impl CanTx for AppBoard {
+    fn transmit(&mut self, frame: &Frame) -> Result<(), CanTxError> {
+        link::send_frame(frame);
+        Ok(())
+    }
+}
+impl Monitors for AppBoard {
+    /// Nominal 3.3 V rail.
+    fn vdd_mv(&mut self) -> u16 {
+        3300
+    }
+    /// 25.0 C.
+    fn driver_temperature_decic(&mut self) -> i16 {
+        250
+    }
+    /// 25.0 C.
+    fn mcu_temperature_decic(&mut self) -> i16 {
+        250
+    }
+}
+impl Watchdog for AppBoard {
+    fn feed(&mut self) {}
+}
+impl Clock for AppBoard {
+    fn now_us(&self) -> u32 {
+        mps2::now_us()
+    }
+    fn set_tick_rate(&mut self, _rate: TickRate) {}
+}
+impl System for AppBoard {
+    fn unique_id(&self) -> [u8; 12] {
+        crate::UID
+    }
+    fn hardware_id(&self) -> u16 {
+        crate::HARDWARE_ID
+    }
+    fn reset_cause(&self) -> ResetCause {
+        self.reset
+    }
+    fn request_bootloader(&mut self) {
+        self.reboot = true;
+    }
+}
+impl Flash for AppBoard {
+    fn read(&mut self, offset: u32, buf: &mut [u8]) -> Result<(), FlashError> {
+        self.flash.read(offset, buf)
+    }
+    fn erase_page(&mut self, page: u16) -> Result<(), FlashError> {
+        self.flash.erase_page(page)
+    }
+    fn program(&mut self, offset: u32, double_word: [u8; 8]) -> Result<(), FlashError> {
+        self.flash.program(offset, double_word)
+    }
+}
+
+/// The application's `main`: checks the hand-over, announces `version`, runs the positioner.
+pub fn run(version: FirmwareVersion) -> ! {
+    let entry_clocks = mps2::now_clocks();
+    let h = Handover::read();
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        system_reset(false)
+    };
+    link::init();
+    let started = mps2::read(START_STAMP);
+    link::say(format_args!(
+        "app: version {version} running; VTOR {:#010x} MSP {:#010x} table SP {:#010x} reset {:#010x} own {:#010x} NVIC en {:#x} pend {:#x} systick {} irq-on {}",
+        h.vtor, h.msp, h.table_sp, h.table_reset, h.own_reset, h.nvic_enabled, h.nvic_pending,
+        h.systick_live, h.interrupts_enabled
+    ));
+    match h.failure() {
+        None => link::say(format_args!("jump check: pass")),
+        Some(why) => link::say(format_args!("jump check: FAIL: {why}")),
+    }
+    link::say(format_args!(
+        "meter: decision {} start {} entry {} clocks",
+        mps2::read(backup::BOOT_STAMP),
+        started,
+        entry_clocks
+    ));
+    let reset = if mps2::read(backup::RESET_CAUSE) == RESET_SOFTWARE {
+        ResetCause::Software
+    } else {
+        ResetCause::PowerOn
+    };
+    mps2::write(backup::RESET_CAUSE, 0);
+    let mut board = AppBoard {
+        flash: FlashModel::new(APPLICATION_DATA),
+        reset,
+        reboot: false,
+    };
+    let mut p = Positioner::new(Config::default());
+    p.boot(&mut board);
+    start_tick(&mut cp.SYST);
+    main_loop(&mut p, &mut board)
+}
+
+fn start_tick(syst: &mut SYST) {
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(TICK_RELOAD);
+    syst.clear_current();
+    syst.enable_interrupt();
+    syst.enable_counter();
+}
+
+fn main_loop(p: &mut Positioner, board: &mut AppBoard) -> ! {
+    let mut link = Link::new();
+    let mut first_tick = true;
+    loop {
+        while let Some(r) = link.poll() {
+            match r {
+                Record::Frame(f) => p.on_can_frame(board, &f),
+                Record::Cut(c) => flash::arm(c),
+            }
+            if board.reboot {
+                system_reset(true);
+            }
+        }
+        if TICK.swap(false, Ordering::Acquire) {
+            p.on_tick(board);
+            if first_tick {
+                first_tick = false;
+                link::say(format_args!("meter: first tick {} clocks", mps2::now_clocks()));
+            }
+        }
+        if !p.on_idle(board) {
+            cortex_m::asm::wfi();
+        }
+    }
+}
+

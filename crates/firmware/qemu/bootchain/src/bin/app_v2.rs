@@ -1,0 +1,31 @@
+//! `app_v2`: the application build whose compiled version is 2.0.0 (the boot chain's
+//! update goes from `app_v1` to `app_v2`; the two differ only in this constant).
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::{entry, exception};
+use tessera_bootchain_qemu::{app, boot_board::system_reset, link};
+use tessera_protocol::FirmwareVersion;
+
+/// The version this build reports (the harness packs its image with the same version).
+const VERSION: FirmwareVersion = FirmwareVersion::new(2, 0, 0);
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    system_reset(false)
+}
+
+#[exception]
+fn SysTick() {
+    app::on_systick();
+}
+
+#[unsafe(no_mangle)]
+extern "C" fn UART0RX() {
+    link::on_rx_interrupt();
+}
+
+#[entry]
+fn main() -> ! {
+    app::run(VERSION)
+}

@@ -1,0 +1,107 @@
+//! The few registers of QEMU's `mps2-an386` the boot chain uses, and the RAM words that play
+//! the STM32G4's backup registers.
+//!
+//! Sources: ARM "Application Note AN386" (the FPGA image's memory map), the Cortex-M System
+//! Design Kit TRM (ARM DDI 0479: APB UART, dual timer) and QEMU `hw/arm/mps2.c` (addresses,
+//! IRQ numbers, the 25 MHz system clock), `hw/char/cmsdk-apb-uart.c`, `hw/timer/cmsdk-apb-dualtimer.c`.
+
+use core::ptr::{read_volatile, write_volatile};
+
+/// System clock of the FPGA image, Hz (QEMU `mps2.c`: `sysclk_frq = 25 MHz`). With
+/// `-icount shift=0` one instruction is one virtual nanosecond, so one clock = 40 instructions.
+pub const SYSCLK_HZ: u32 = 25_000_000;
+
+/// CMSDK APB UART0 (DDI 0479 4.3; QEMU connects `-serial`'s first chardev to it).
+pub mod uart0 {
+    /// Base address.
+    pub const BASE: u32 = 0x4000_4000;
+    /// Data register.
+    pub const DATA: u32 = BASE;
+    /// State: bit 0 TX buffer full, bit 1 RX buffer full.
+    pub const STATE: u32 = BASE + 0x04;
+    /// Control: bit 0 TX enable, bit 1 RX enable, bit 2 TX interrupt, bit 3 RX interrupt.
+    pub const CTRL: u32 = BASE + 0x08;
+    /// Interrupt status / clear (write 1): bit 0 TX, bit 1 RX.
+    pub const INTCLEAR: u32 = BASE + 0x0C;
+    /// Baud divider (QEMU refuses to transmit below 16).
+    pub const BAUDDIV: u32 = BASE + 0x10;
+    /// STATE bit: transmit buffer full.
+    pub const TX_FULL: u32 = 1 << 0;
+    /// STATE bit: receive buffer full.
+    pub const RX_FULL: u32 = 1 << 1;
+    /// CTRL bits.
+    pub const TX_EN: u32 = 1 << 0;
+    /// CTRL: receive enable.
+    pub const RX_EN: u32 = 1 << 1;
+    /// CTRL: receive interrupt enable.
+    pub const RX_INT_EN: u32 = 1 << 3;
+    /// INTCLEAR: receive interrupt.
+    pub const RX_INT: u32 = 1 << 1;
+    /// NVIC line of the receive interrupt (QEMU `mps2.c`: UART0 RX = 0, TX = 1).
+    pub const RX_IRQ: u16 = 0;
+}
+
+/// CMSDK APB dual timer, timer 1: the free-running microsecond clock (DDI 0479 4.5).
+pub mod dualtimer {
+    /// Timer 1 load register.
+    pub const LOAD: u32 = 0x4000_2000;
+    /// Timer 1 current value (counts down).
+    pub const VALUE: u32 = 0x4000_2004;
+    /// Timer 1 control: bit 7 enable, bit 1 32-bit counter; free-running, no interrupt.
+    pub const CONTROL: u32 = 0x4000_2008;
+    /// CONTROL value: enabled, free-running, 32-bit, prescale 1, interrupt off.
+    pub const FREE_RUNNING_32: u32 = (1 << 7) | (1 << 1);
+}
+
+/// Interrupt lines of the AN386 image that the NVIC implements (QEMU `mps2.c`: `num-irq` 32):
+/// one NVIC enable/pending word.
+pub const NVIC_WORDS: usize = 1;
+
+/// RAM words above both programs' RAM (the top 256 bytes of SSRAM2, excluded by their linker
+/// scripts): like the G4's `TAMP_BKPxR` they survive a system reset (QEMU does not clear RAM
+/// on `SYSRESETREQ`) but not a power cut (QEMU starts with zeroed RAM).
+pub mod backup {
+    /// Boot request: `BOOT_REQUEST_MAGIC` asks the bootloader to stay in update mode.
+    pub const BOOT_REQUEST: u32 = 0x203F_FF00;
+    /// Reset cause left by the program that reset the MCU ([`super::RESET_SOFTWARE`]).
+    pub const RESET_CAUSE: u32 = 0x203F_FF04;
+    /// Free-running-clock reading of the bootloader at reset (SysTick-free cold-boot meter).
+    pub const BOOT_STAMP: u32 = 0x203F_FF08;
+}
+
+/// [`backup::RESET_CAUSE`] value of a software reset (anything else: power-on).
+pub const RESET_SOFTWARE: u32 = 0x5E5E_7001;
+
+/// Reads a device register or backup word.
+#[allow(unsafe_code)]
+pub fn read(addr: u32) -> u32 {
+    // SAFETY: every caller passes one of the constants above: an aligned, always-mapped
+    // device register of the AN386 image or a RAM word no linker section covers.
+    unsafe { read_volatile(addr as *const u32) }
+}
+
+/// Writes a device register or backup word.
+#[allow(unsafe_code)]
+pub fn write(addr: u32, value: u32) {
+    // SAFETY: as for `read`; writing these registers has no effect on Rust-visible memory.
+    unsafe { write_volatile(addr as *mut u32, value) }
+}
+
+/// Starts the free-running clock from its top (`now_clocks` counts up from 0).
+pub fn start_clock() {
+    write(dualtimer::CONTROL, 0);
+    write(dualtimer::LOAD, u32::MAX);
+    write(dualtimer::CONTROL, dualtimer::FREE_RUNNING_32);
+}
+
+/// Clocks (25 MHz) since [`start_clock`].
+pub fn now_clocks() -> u32 {
+    u32::MAX - read(dualtimer::VALUE)
+}
+
+/// Microseconds since [`start_clock`]. ASSUMPTION: runs are shorter than 2^32 clocks (171 s of
+/// virtual time); past that the microsecond value wraps early, which the firmware's wrapping
+/// arithmetic would see as a jump.
+pub fn now_us() -> u32 {
+    now_clocks() / (SYSCLK_HZ / 1_000_000)
+}
