@@ -2,6 +2,9 @@
 //! exactly as a newcomer runs it, over the seeds BENCHMARKS.md quotes ("Closed loop on the
 //! twin", seeds 1-10: 614 of 617 targeted robots within 5 um, 99.51 %, final RMS 1.34-3.19 um).
 //!
+//! The default world, `adversarial` (every robot its own part, docs/twin.md), is guarded too, at
+//! the figure BENCHMARKS.md quotes for it ("Two worlds", seeds 1-5: 276 of 306, 90.20 %).
+//!
 //! The test runs the built binary so that every default (camera, turbulence, fibre flux,
 //! estimator, commissioning) is the one the command uses; a library-level copy of those
 //! defaults would drift from it. The bounds are on both sides: a figure that improves by more
@@ -39,15 +42,9 @@ fn parse_final(report: &str) -> Final {
     }
 }
 
-fn reconfigure(seed: u64, out: &Path) -> Final {
+fn reconfigure(world: &str, seed: u64, out: &Path) -> Final {
     let output = Command::new(env!("CARGO_BIN_EXE_tessera"))
-        .args([
-            "reconfigure",
-            "--world",
-            "ideal",
-            "--seed",
-            &seed.to_string(),
-        ])
+        .args(["reconfigure", "--world", world, "--seed", &seed.to_string()])
         .args(["--target-seed", &seed.to_string()])
         .arg("--out")
         .arg(out)
@@ -73,7 +70,7 @@ fn module_twin_reconfiguration_matches_benchmarks() {
     let dir = std::env::temp_dir().join(format!("tessera-headline-{}", std::process::id()));
     let (mut within, mut measured) = (0.0, 0u32);
     for seed in 1..=10 {
-        let f = reconfigure(seed, &dir.join(seed.to_string()));
+        let f = reconfigure("ideal", seed, &dir.join(seed.to_string()));
         assert!(
             (0.9..=4.0).contains(&f.rms_um),
             "seed {seed}: final RMS {} um outside 0.9-4.0 um",
@@ -89,5 +86,31 @@ fn module_twin_reconfiguration_matches_benchmarks() {
     assert!(
         (pct - 99.51).abs() <= 1.0,
         "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 99.51 %"
+    );
+}
+
+/// Seeds 1-5 in the default (adversarial) world, as BENCHMARKS.md's "Two worlds": pooled within
+/// one point of 90.20 % (276 of 306), each seed's final RMS within 1.2-5 um (quoted 1.67-3.91).
+#[test]
+fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
+    let dir = std::env::temp_dir().join(format!("tessera-headline-adv-{}", std::process::id()));
+    let (mut within, mut measured) = (0.0, 0u32);
+    for seed in 1..=5 {
+        let f = reconfigure("adversarial", seed, &dir.join(seed.to_string()));
+        assert!(
+            (1.2..=5.0).contains(&f.rms_um),
+            "seed {seed}: final RMS {} um outside 1.2-5.0 um",
+            f.rms_um
+        );
+        within += f.within_pct / 100.0 * f64::from(f.measured);
+        measured += f.measured;
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let pct = 100.0 * within / f64::from(measured);
+    println!("pooled (adversarial): {pct:.2} % of {measured} within 5 um");
+    assert_eq!(measured, 306, "targeted robots over seeds 1-5");
+    assert!(
+        (pct - 90.20).abs() <= 1.0,
+        "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 90.20 % for the adversarial world"
     );
 }

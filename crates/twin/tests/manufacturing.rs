@@ -1,8 +1,6 @@
 //! Each robot its own part, the firmware only the nominal one.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
-
 use tessera_firmware::config::Config;
 use tessera_twin::board::{Board, BoardConfig, POSITIONERS};
 use tessera_twin::mcu::factory_config;
