@@ -41,7 +41,13 @@ fn parse_final(report: &str) -> Final {
 
 fn reconfigure(seed: u64, out: &Path) -> Final {
     let output = Command::new(env!("CARGO_BIN_EXE_tessera"))
-        .args(["reconfigure", "--world", "ideal", "--seed", &seed.to_string()])
+        .args([
+            "reconfigure",
+            "--world",
+            "ideal",
+            "--seed",
+            &seed.to_string(),
+        ])
         .args(["--target-seed", &seed.to_string()])
         .arg("--out")
         .arg(out)

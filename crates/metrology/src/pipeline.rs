@@ -93,7 +93,7 @@ impl AcceptanceConfig {
             });
         }
         let rms = solution.fit.rms_mm;
-        if !(rms <= self.max_fiducial_rms_mm) {
+        if rms.is_nan() || rms > self.max_fiducial_rms_mm {
             return Err(MetrologyError::FiducialResidual {
                 rms_um: rms * 1e3,
                 bound_um: self.max_fiducial_rms_mm * 1e3,
