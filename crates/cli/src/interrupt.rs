@@ -108,6 +108,27 @@ pub(crate) fn check() -> Result<(), Interrupted> {
     })
 }
 
+/// If a stop was requested: `stop` on every segment of `fp` (the highest-priority broadcast,
+/// then each silent robot asked again), and the [`Interrupted`] error saying how many robots
+/// acknowledged it. The one call a motion or update loop makes between its bus exchanges.
+#[allow(dead_code)] // for the fleet and update commands, which poll it
+pub(crate) fn stop_if_requested(
+    fp: &mut tessera_host::fleet::FocalPlane,
+) -> Result<(), Interrupted> {
+    let Some(signal) = requested() else {
+        return Ok(());
+    };
+    let acks = fp.stop_all();
+    let ok = acks.values().filter(|r| r.is_ok()).count();
+    Err(Interrupted {
+        signal,
+        what: format!(
+            "stop sent to every segment, {ok} of {} robots acknowledged it",
+            acks.len()
+        ),
+    })
+}
+
 /// The signals handled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Signal {
