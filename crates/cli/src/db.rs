@@ -86,6 +86,13 @@ enum RobotsCmd {
         #[arg(long, default_value = "cleared by operator")]
         reason: String,
     },
+    /// Store the UIDs of a commissioning map (`tessera fleet discover --write-map`: lines
+    /// `uid_hex,segment,module,board,positioner`): unknown ones are learned, a different UID at
+    /// a known address is reported (confirm it with `replace`).
+    ImportUids {
+        /// The map file.
+        map: PathBuf,
+    },
     /// A new unit at a robot's address: archives the old calibration and health counters;
     /// the robot needs a calibration campaign.
     Replace {
@@ -301,6 +308,7 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
         RobotsCmd::ClearState { robot, reason } => {
             set_state(db, &robot, RobotState::Enabled, &reason, now)?;
         }
+        RobotsCmd::ImportUids { map } => import_uids(db, &map)?,
         RobotsCmd::Replace { robot, uid, reason } => {
             let i = robot_index(db, &robot)?;
             let uid: Uid = uid.parse()?;
@@ -317,6 +325,43 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
                 }
             );
         }
+    }
+    Ok(())
+}
+
+fn import_uids(db: &mut Store, map: &Path) -> Result<()> {
+    let text =
+        std::fs::read_to_string(map).with_context(|| format!("reading {}", map.display()))?;
+    let parsed = tessera_host::fleet::discovery::read_uid_map(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", map.display()))?;
+    let mut seen = Vec::new();
+    for (segment, nodes) in parsed {
+        for (uid, node) in nodes {
+            let addr = tessera_geometry::NodeAddress {
+                segment,
+                module_in_segment: node.module(),
+                board: node.board(),
+                positioner: node.positioner(),
+            };
+            let robot = db
+                .robot(RobotKey::Address(addr))
+                .with_context(|| format!("{}: address {addr}", map.display()))?;
+            seen.push((robot.index, Uid(uid)));
+        }
+    }
+    seen.sort();
+    let out = db.record_discovery(&seen)?;
+    println!(
+        "{} UIDs learned, {} confirmed, {} conflicts",
+        out.learned.len(),
+        out.confirmed,
+        out.conflicts.len()
+    );
+    for (robot, stored, found) in out.conflicts {
+        println!(
+            "  robot {robot}: stored {stored}, map says {found} (if the unit was replaced: \
+             tessera db robots replace {robot} --uid {found} --reason ...)"
+        );
     }
     Ok(())
 }

@@ -222,6 +222,29 @@ fn a_session_from_init_to_diff() {
         "header + 4 versions"
     );
 
+    // UIDs from a commissioning map: learned, then a different unit reported, not written.
+    let map = dir.0.join("uids.csv");
+    std::fs::write(
+        &map,
+        "# uid,segment,module,board,positioner\n00112233445566778899aabb,0,0,0,1\n",
+    )
+    .unwrap();
+    let out = ok(&db, &["robots", "import-uids", map.to_str().unwrap()]);
+    assert!(
+        out.contains("1 UIDs learned, 0 confirmed, 0 conflicts"),
+        "{out}"
+    );
+    assert!(ok(&db, &["robots", "show", "00112233445566778899aabb"]).contains("robot 1 "));
+    std::fs::write(&map, "ffffffffffffffffffffffff,0,0,0,1\n").unwrap();
+    let out = ok(&db, &["robots", "import-uids", map.to_str().unwrap()]);
+    assert!(
+        out.contains("1 conflicts") && out.contains("robots replace 1"),
+        "{out}"
+    );
+    std::fs::write(&map, "ffffffffffffffffffffffff,0,5,0,1\n").unwrap();
+    let e = fails(&db, &["robots", "import-uids", map.to_str().unwrap()]);
+    assert!(e.contains("s0.m5.b0.p1") && e.contains("no robot"), "{e}");
+
     // Replacement: the old calibration is archived, a campaign is due.
     let out = ok(
         &db,
