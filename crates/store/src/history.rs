@@ -183,7 +183,7 @@ impl Store {
     /// WST) in one transaction; returns the batch id. Non-finite numbers are refused and
     /// nothing is written.
     pub fn append_moves(&mut self, batch: &MoveBatch, moves: &[MoveRecord]) -> Result<i64> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         tx.execute(
             "INSERT INTO move_batches (at_ms, source, field, iteration, reconfiguration) \
              VALUES (?1, ?2, ?3, ?4, ?5)",
@@ -345,7 +345,7 @@ impl Store {
     /// Adds `deltas` to the robots' health counters (creating them at `at`). One
     /// transaction: a fleet command's counts are stored whole or not at all.
     pub fn add_health(&mut self, at: Timestamp, deltas: &[(usize, HealthDelta)]) -> Result<()> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         {
             let mut up = tx.prepare_cached(
                 "INSERT INTO health (robot, since_ms, updated_ms, moves, reversals, collisions, \

@@ -159,6 +159,16 @@ impl Store {
         })
     }
 
+    /// A write transaction that takes the write lock at once (`BEGIN IMMEDIATE`). A deferred
+    /// one that reads first and then writes cannot wait for another writer: in WAL mode its
+    /// snapshot is then stale and SQLite fails it at once with `SQLITE_BUSY_SNAPSHOT`
+    /// (sqlite.org/wal.html, "Sometimes Queries Return SQLITE_BUSY In WAL Mode"); an
+    /// immediate one waits up to [`BUSY_TIMEOUT`] instead.
+    pub(crate) fn write_tx(&mut self) -> rusqlite::Result<rusqlite::Transaction<'_>> {
+        self.conn
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+    }
+
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path

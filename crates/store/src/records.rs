@@ -127,7 +127,7 @@ impl Store {
     /// Records a reconfiguration and its iterations in one transaction; returns its id (to
     /// put in the [`MoveBatch::reconfiguration`] of its moves).
     pub fn record_reconfiguration(&mut self, rec: &ReconfigurationRecord) -> Result<i64> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         tx.execute(
             "INSERT INTO reconfigurations (started_ms, layout, field, robots, targeted, \
              tolerance_um, failures, preload_planning_s, preload_upload_s) \
@@ -262,7 +262,7 @@ impl Store {
     /// Stores what nodes reported about their firmware (latest report per robot). One
     /// transaction.
     pub fn record_firmware(&mut self, reports: &[(usize, NodeFirmware)]) -> Result<()> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         {
             let mut up = tx.prepare_cached(
                 "INSERT INTO node_firmware (robot, firmware, protocol, program, hardware_id, seen_ms) \

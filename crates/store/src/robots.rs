@@ -149,10 +149,18 @@ impl Store {
     /// every robot enabled) and a first calibration version, tagged `nominal`, holding the
     /// layout's calibrations, current for every robot. One transaction.
     pub fn init_layout(&mut self, layout: &Layout, at: Timestamp) -> Result<VersionId> {
-        if let Some((layout, robots)) = self.layout_info()? {
+        // Checked inside the write transaction: two processes initialising at once cannot
+        // both pass.
+        let tx = self.write_tx()?;
+        let existing: Option<String> = tx
+            .query_row("SELECT value FROM meta WHERE key = 'layout'", [], |r| {
+                r.get(0)
+            })
+            .optional()?;
+        if let Some(layout) = existing {
+            let robots = tx.query_row("SELECT count(*) FROM robots", [], |r| usize_at(r, 0))?;
             return Err(StoreError::AlreadyInitialised { layout, robots });
         }
-        let tx = self.conn.transaction()?;
         tx.execute(
             "INSERT INTO meta (key, value) VALUES ('layout', ?1)",
             [&layout.name],
@@ -272,7 +280,7 @@ impl Store {
         reason: &str,
         at: Timestamp,
     ) -> Result<()> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         let n = tx.execute(
             "UPDATE robots SET state = ?2, state_reason = ?3, state_since_ms = ?4 WHERE id = ?1",
             params![idx(robot), state.as_str(), reason, at.0],
@@ -312,7 +320,7 @@ impl Store {
     /// known ones confirmed, a different UID at an address is reported, not written. One
     /// transaction.
     pub fn record_discovery(&mut self, seen: &[(usize, Uid)]) -> Result<DiscoveryOutcome> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         let mut out = DiscoveryOutcome::default();
         {
             let mut get = tx.prepare("SELECT uid FROM robots WHERE id = ?1")?;
@@ -357,7 +365,7 @@ impl Store {
         reason: &str,
         at: Timestamp,
     ) -> Result<Replacement> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         let (old, current): (Option<String>, Option<i64>) = tx
             .query_row(
                 "SELECT uid, current_calibration FROM robots WHERE id = ?1",
@@ -433,7 +441,7 @@ impl Store {
         reason: &str,
         at: Timestamp,
     ) -> Result<()> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         {
             let mut flag = tx.prepare("UPDATE robots SET needs_campaign = 1 WHERE id = ?1")?;
             let mut log = tx.prepare(

@@ -212,7 +212,7 @@ impl Store {
         rows: &[(usize, Calibration)],
         make_current: bool,
     ) -> Result<VersionId> {
-        let tx = self.conn.transaction()?;
+        let tx = self.write_tx()?;
         let id = insert_version(&tx, version, rows, make_current)?;
         tx.commit()?;
         Ok(id)

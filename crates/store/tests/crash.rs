@@ -113,3 +113,34 @@ fn a_killed_writer_leaves_every_committed_batch_and_a_reader_never_sees_half_of_
         );
     }
 }
+
+#[test]
+fn two_writers_at_once_queue_instead_of_failing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("robots.sqlite");
+    let layout = Layout::module(InstrumentConfig::tessera()).unwrap();
+    Store::create(&path)
+        .unwrap()
+        .init_layout(&layout, Timestamp(0))
+        .unwrap();
+    let start = std::sync::Barrier::new(2);
+    std::thread::scope(|s| {
+        for w in 0..2_u32 {
+            let (path, layout, start) = (&path, &layout, &start);
+            s.spawn(move || {
+                let mut db = Store::open(path).unwrap();
+                start.wait();
+                let unit = tessera_store::Uid([w as u8; 12]);
+                for i in 0..20 {
+                    let (b, m) = batch_of(layout, w * 100 + i);
+                    db.append_moves(&b, &m).unwrap();
+                    // Reads, then writes, between the other writer's batches.
+                    db.record_discovery(&[(w as usize, unit)]).unwrap();
+                }
+            });
+        }
+    });
+    let db = Store::open(&path).unwrap();
+    assert_eq!(db.move_count().unwrap(), 40 * layout.robots.len() as u64);
+    db.check().unwrap();
+}
