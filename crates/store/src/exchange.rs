@@ -212,6 +212,16 @@ impl Store {
                 format!("`{}` is not `{JSON_FORMAT}`", doc.format),
             ));
         }
+        let (layout, _) = self.layout_info()?.ok_or(StoreError::NotInitialised)?;
+        if doc.layout != layout {
+            return Err(bad(
+                "layout".into(),
+                format!(
+                    "the file is of layout `{}`, the database of `{layout}`",
+                    doc.layout
+                ),
+            ));
+        }
         let robots = self.robots()?;
         let mut seen = HashSet::new();
         let mut out = Vec::with_capacity(doc.robots.len());
