@@ -60,6 +60,10 @@ enum RobotsCmd {
         /// Only robots in this state.
         #[arg(long, value_parser = parse_state)]
         state: Option<RobotState>,
+        /// Only robots that need a calibration campaign (never measured, replaced, or their
+        /// last fit failed).
+        #[arg(long)]
+        needs_campaign: bool,
     },
     /// Everything stored about one robot (index, address s0.m1.b2.p3, or UID).
     Show {
@@ -278,7 +282,10 @@ fn robot_index(db: &Store, name: &str) -> Result<usize> {
 fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
     let now = Timestamp::now();
     match cmd {
-        RobotsCmd::List { state } => {
+        RobotsCmd::List {
+            state,
+            needs_campaign,
+        } => {
             println!(
                 "{:>6}  {:<14} {:<24} {:<22} {:>4}  reason",
                 "robot", "address", "uid", "state", "cal"
@@ -287,6 +294,7 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
                 .robots()?
                 .iter()
                 .filter(|r| state.is_none_or(|s| r.state == s))
+                .filter(|r| r.needs_campaign || !needs_campaign)
             {
                 println!(
                     "{:>6}  {:<14} {:<24} {:<22} {:>4}  {}",

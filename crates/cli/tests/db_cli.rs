@@ -259,6 +259,12 @@ fn a_session_from_init_to_diff() {
         ],
     );
     assert!(out.contains("campaign due"), "{out}");
+    let due = ok(&db, &["robots", "list", "--needs-campaign"]);
+    assert_eq!(
+        due.lines().count(),
+        64,
+        "header + every robot (none measured yet)\n{due}"
+    );
     let show = ok(&db, &["robots", "show", "0123456789abcdef01234567"]);
     assert!(
         show.contains("robot 5") && show.contains("calibration: none"),
