@@ -60,6 +60,10 @@ enum RobotsCmd {
         /// Only robots in this state.
         #[arg(long, value_parser = parse_state)]
         state: Option<RobotState>,
+        /// Only robots that need a calibration campaign (never measured, replaced, or their
+        /// last fit failed).
+        #[arg(long)]
+        needs_campaign: bool,
     },
     /// Everything stored about one robot (index, address s0.m1.b2.p3, or UID).
     Show {
@@ -85,6 +89,13 @@ enum RobotsCmd {
         /// Why.
         #[arg(long, default_value = "cleared by operator")]
         reason: String,
+    },
+    /// Store the UIDs of a commissioning map (`tessera fleet discover --write-map`: lines
+    /// `uid_hex,segment,module,board,positioner`): unknown ones are learned, a different UID at
+    /// a known address is reported (confirm it with `replace`).
+    ImportUids {
+        /// The map file.
+        map: PathBuf,
     },
     /// A new unit at a robot's address: archives the old calibration and health counters;
     /// the robot needs a calibration campaign.
@@ -271,7 +282,10 @@ fn robot_index(db: &Store, name: &str) -> Result<usize> {
 fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
     let now = Timestamp::now();
     match cmd {
-        RobotsCmd::List { state } => {
+        RobotsCmd::List {
+            state,
+            needs_campaign,
+        } => {
             println!(
                 "{:>6}  {:<14} {:<24} {:<22} {:>4}  reason",
                 "robot", "address", "uid", "state", "cal"
@@ -280,6 +294,7 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
                 .robots()?
                 .iter()
                 .filter(|r| state.is_none_or(|s| r.state == s))
+                .filter(|r| r.needs_campaign || !needs_campaign)
             {
                 println!(
                     "{:>6}  {:<14} {:<24} {:<22} {:>4}  {}",
@@ -301,6 +316,7 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
         RobotsCmd::ClearState { robot, reason } => {
             set_state(db, &robot, RobotState::Enabled, &reason, now)?;
         }
+        RobotsCmd::ImportUids { map } => import_uids(db, &map)?,
         RobotsCmd::Replace { robot, uid, reason } => {
             let i = robot_index(db, &robot)?;
             let uid: Uid = uid.parse()?;
@@ -317,6 +333,43 @@ fn robots(db: &mut Store, cmd: RobotsCmd) -> Result<()> {
                 }
             );
         }
+    }
+    Ok(())
+}
+
+fn import_uids(db: &mut Store, map: &Path) -> Result<()> {
+    let text =
+        std::fs::read_to_string(map).with_context(|| format!("reading {}", map.display()))?;
+    let parsed = tessera_host::fleet::discovery::read_uid_map(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", map.display()))?;
+    let mut seen = Vec::new();
+    for (segment, nodes) in parsed {
+        for (uid, node) in nodes {
+            let addr = tessera_geometry::NodeAddress {
+                segment,
+                module_in_segment: node.module(),
+                board: node.board(),
+                positioner: node.positioner(),
+            };
+            let robot = db
+                .robot(RobotKey::Address(addr))
+                .with_context(|| format!("{}: address {addr}", map.display()))?;
+            seen.push((robot.index, Uid(uid)));
+        }
+    }
+    seen.sort();
+    let out = db.record_discovery(&seen)?;
+    println!(
+        "{} UIDs learned, {} confirmed, {} conflicts",
+        out.learned.len(),
+        out.confirmed,
+        out.conflicts.len()
+    );
+    for (robot, stored, found) in out.conflicts {
+        println!(
+            "  robot {robot}: stored {stored}, map says {found} (if the unit was replaced: \
+             tessera db robots replace {robot} --uid {found} --reason ...)"
+        );
     }
     Ok(())
 }
