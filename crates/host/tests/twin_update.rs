@@ -197,3 +197,49 @@ fn after_a_failure_mid_update_every_node_runs_an_application() {
     let previous = now.iter().filter(|v| **v == before[0]).count();
     assert_eq!((updated, previous), (42, 21), "{now:?}");
 }
+
+/// Cuts the power of board 2's MCUs once `at` chunks of the first stream are out and
+/// restores it 500 chunks later (flash kept, RAM lost: each bootloader restarts from its
+/// boot-status record).
+struct BoardPowerCycledMidStream {
+    plane: SharedTwin,
+    at: u64,
+    off: AtomicBool,
+    done: AtomicBool,
+}
+
+impl UpdateProgress for BoardPowerCycledMidStream {
+    fn stage(&self, _: u16, _: &str) {}
+    fn chunks(&self, _: u16, sent: u64, _: u64) {
+        let mut p = tessera_host::transport::twin::lock(&self.plane);
+        let now_us = p.segments[0].now_ns() / 1000;
+        let board = &mut p.segments[0].boards[2];
+        if sent >= self.at && !self.off.swap(true, Ordering::Relaxed) {
+            for m in &mut board.mcus {
+                m.power_off(now_us);
+            }
+        } else if sent >= self.at + 500 && !self.done.swap(true, Ordering::Relaxed) {
+            board.power_on(now_us);
+        }
+    }
+}
+
+#[test]
+fn nodes_power_cycled_mid_stream_resume_their_session_and_every_node_ends_running() {
+    let (tw, mut fp) = module(0.0);
+    let progress = BoardPowerCycledMidStream {
+        plane: tw.plane.clone(),
+        at: 1000,
+        off: AtomicBool::new(false),
+        done: AtomicBool::new(false),
+    };
+    let rep = fp
+        .update_firmware(&image(20_000), &UpdateOptions::default(), &progress)
+        .unwrap();
+    assert!(progress.done.load(Ordering::Relaxed));
+    assert_all_new(&rep, &mut fp);
+    // The outage cost board 2 what it missed while off, not a whole new stream.
+    let s = &rep.segments[0];
+    assert!(s.rounds >= 1, "{s:?}");
+    assert!((s.chunks_sent as usize) < 2 * rep.chunks, "{s:?}");
+}

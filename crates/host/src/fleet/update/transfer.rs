@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use tessera_protocol::timing::{BITRATE, frame_duration_ns};
 use tessera_protocol::{
-    Address, CommandCode, Frame, Message, NodeId, Reply, ReplyCode, Request, UpdateProgress,
-    UpdateState,
+    Address, CommandCode, Frame, IdentifyPage, Identity, Message, NodeId, Program, Reply,
+    ReplyCode, Request, UpdateProgress, UpdateState,
 };
 
 use super::{Ctx, SegmentUpdate};
@@ -85,6 +85,8 @@ struct Missing {
     failed: Vec<(NodeId, String)>,
     /// Nodes without the session (rebooted mid-transfer, or never began): to be begun again.
     restart: Vec<NodeId>,
+    /// Nodes that did not answer the query.
+    silent: Vec<NodeId>,
 }
 
 /// Asks every node of `pending` what it lacks: one group query when `all`, else one query
@@ -111,11 +113,10 @@ fn missing<T: Transport>(
         }
         g
     };
-    let mut m = Missing::default();
-    for n in &g.missing {
-        m.failed
-            .push((*n, "no answer to update_query_missing".to_owned()));
-    }
+    let mut m = Missing {
+        silent: g.missing,
+        ..Missing::default()
+    };
     for (n, a) in &g.answers {
         let Reply::UpdateProgress(p) = a.reply else {
             m.failed
@@ -166,6 +167,50 @@ fn runs<T: Transport>(
     }
 }
 
+/// Looks at the nodes that did not answer a query. One found in its application (it reset
+/// before its session was recorded, and its boot window expired; the application cannot
+/// answer bootloader commands) is taken back to its bootloader and begun again; one that does
+/// not answer at all has failed.
+fn rejoin<T: Transport>(e: &mut SegmentEngine<T>, m: &mut Missing) -> Result<(), CommandError> {
+    if m.silent.is_empty() {
+        return Ok(());
+    }
+    let seen = super::identify(e, IdentifyPage::Version, &m.silent)?;
+    let mut back = Vec::new();
+    for n in std::mem::take(&mut m.silent) {
+        match seen.get(&n) {
+            Some(Identity::Version {
+                program: Program::Application,
+                ..
+            }) => back.push((n, Request::RebootToBootloader)),
+            Some(_) => m.restart.push(n),
+            None => m
+                .failed
+                .push((n, "no answer to update_query_missing".to_owned())),
+        }
+    }
+    for ((n, _), r) in back.iter().zip(e.request_many(&back)) {
+        match r {
+            Ok(a) if a.code.is_ok() => m.restart.push(*n),
+            Ok(a) => m.failed.push((
+                *n,
+                format!(
+                    "restarted in its application, reboot_to_bootloader refused: {}",
+                    a.code
+                ),
+            )),
+            Err(err) => m
+                .failed
+                .push((*n, format!("restarted in its application, then {err}"))),
+        }
+    }
+    if !back.is_empty() {
+        // ASSUMPTION: 20 ms for the reset and the bootloader's start, as in `enter_bootloader`.
+        let _ = e.wait(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
 /// Opens the session on `nodes` (the header first, then the wait for the erase); returns the
 /// nodes that accepted it.
 fn begin<T: Transport>(
@@ -190,8 +235,11 @@ fn begin<T: Transport>(
             None => out.failed.push((*n, "no answer to update_begin".into())),
         }
     }
-    // The header first: each node checks it, then erases the pages the image needs.
-    let header: Vec<usize> = (0..tessera_protocol::image::IMAGE_HEADER_LEN / 8).collect();
+    // The header first, twice: each node checks it, then erases the pages the image needs. A
+    // node that misses a header chunk cannot erase, so it drops the whole stream; repeating 8
+    // frames (~1.1 ms) saves a re-stream for each such node.
+    let header_chunks = tessera_protocol::image::IMAGE_HEADER_LEN / 8;
+    let header: Vec<usize> = (0..header_chunks).chain(0..header_chunks).collect();
     let mut sent = 0;
     stream(e, ctx, &header, &mut sent)?;
     out.chunks_sent += sent;
@@ -262,6 +310,32 @@ fn take_failed(m: &mut Missing, pending: &mut Vec<NodeId>, out: &mut SegmentUpda
     out.failed.append(&mut m.failed);
 }
 
+/// Asks `pending` what they lack (the group when `all`), takes the failed ones out, opens the
+/// session again on the ones that lost it; returns the chunks to send.
+fn reassess<T: Transport>(
+    e: &mut SegmentEngine<T>,
+    ctx: &Ctx<'_>,
+    pending: &mut Vec<NodeId>,
+    all: bool,
+    out: &mut SegmentUpdate,
+) -> Result<BTreeSet<usize>, CommandError> {
+    let mut m = missing(e, ctx, pending, all)?;
+    rejoin(e, &mut m)?;
+    take_failed(&mut m, pending, out);
+    let mut need = m.chunks;
+    if !m.restart.is_empty() {
+        // Nodes that lost the session (rebooted mid-transfer): open it again. A node that
+        // holds it answers a repeated `update_begin` of the same session `Ok` and keeps its
+        // chunks.
+        let again = begin(e, ctx, &m.restart, out)?;
+        pending.retain(|n| !m.restart.contains(n) || again.contains(n));
+        if !again.is_empty() {
+            need.extend(0..ctx.chunks);
+        }
+    }
+    Ok(need)
+}
+
 /// The whole transfer to `nodes` (all in their bootloader).
 pub(super) fn transfer<T: Transport>(
     e: &mut SegmentEngine<T>,
@@ -275,12 +349,7 @@ pub(super) fn transfer<T: Transport>(
     ctx.progress.stage(e.segment, "stream");
     // What the nodes already hold (all of it is missing for a fresh session; a resumed one
     // holds what it got before the interruption).
-    let mut m = missing(e, ctx, &pending, true)?;
-    take_failed(&mut m, &mut pending, out);
-    if !m.restart.is_empty() {
-        m.chunks.extend(0..ctx.chunks);
-    }
-    let mut need = m.chunks;
+    let mut need = reassess(e, ctx, &mut pending, true, out)?;
     let mut good = Vec::new();
     for round in 0..=ctx.opts.max_rounds {
         out.rounds = round;
@@ -297,17 +366,7 @@ pub(super) fn transfer<T: Transport>(
             break;
         }
         ctx.progress.stage(e.segment, "repair");
-        let mut m = missing(e, ctx, &pending, false)?;
-        take_failed(&mut m, &mut pending, out);
-        need = m.chunks;
-        if !m.restart.is_empty() {
-            // Nodes that lost the session (rebooted mid-transfer): open it again.
-            let again = begin(e, ctx, &m.restart, out)?;
-            pending.retain(|n| !m.restart.contains(n) || again.contains(n));
-            if !again.is_empty() {
-                need.extend(0..ctx.chunks);
-            }
-        }
+        need = reassess(e, ctx, &mut pending, false, out)?;
     }
     for n in pending {
         out.failed.push((
