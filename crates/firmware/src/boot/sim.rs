@@ -1,8 +1,8 @@
 //! A segment simulator for updates: one host running [`BroadcastUpdate`] and many nodes
 //! running the real [`Bootloader`] on [`MockBootHardware`], on one CAN bus whose time is the
 //! exact stuffed length of every frame ([`tessera_protocol::timing`]). It is the model behind
-//! `tessera bench update-model` and the broadcast tests; the digital twin (issue 5) replaces it
-//! with bit-timed arbitration.
+//! `tessera bench update-model` and the broadcast tests; the digital twin (`tessera-twin`)
+//! models the same bus with bit-timed arbitration, error frames and whole MCUs.
 //!
 //! What it models:
 //! - bus time: every frame (host requests, chunks, every node's reply) occupies the bus for

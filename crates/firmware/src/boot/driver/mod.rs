@@ -1,7 +1,8 @@
 //! The host side of an update, as a transport-agnostic, allocation-free state machine: it says
 //! which frame to send next or how long to wait, and is told every frame the bus delivers.
-//! The host crate (issue 8) wraps it around a real transport; the segment simulator
-//! ([`super::sim`]) and `tessera bench update-model` drive it against simulated nodes.
+//! The segment simulator ([`super::sim`]) and `tessera bench update-model` drive it against
+//! simulated nodes; `tessera firmware update` uses the host crate's driver
+//! (`tessera_host::fleet::update`) over real transports and the digital twin.
 //!
 //! Flow, designed so that a whole segment costs little more than one stream of the image:
 //!
