@@ -1,14 +1,17 @@
 //! `tessera slcan serve` reached by standard tools: python-can's `slcan` interface with a
 //! status request encoded by cantools from Tessera's own DBC, and Tessera's own slcan host.
 //!
-//! The python part needs `python3 -c "import can, cantools"` (`pip install python-can
-//! cantools`); without it that part says it is skipped and the Tessera part still runs.
+//! The python part needs `python3 -c "import can, cantools, serial"` (`pip install python-can
+//! cantools pyserial`, which `.ci/run` does); without it that part says it is skipped (under
+//! `CI=true` it fails) and the Tessera part still runs.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
+
+mod support;
 
 const TESSERA: &str = env!("CARGO_BIN_EXE_tessera");
 
@@ -57,22 +60,13 @@ fn temp_path(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("tessera-{}-{name}", std::process::id()))
 }
 
-fn python_can_available() -> bool {
-    Command::new("python3")
-        .args(["-c", "import can, cantools"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
 #[test]
 fn python_can_and_cantools_drive_the_served_segment() {
-    if !python_can_available() {
-        eprintln!(
-            "SKIPPED: python3 with python-can and cantools is not installed \
-             (pip install python-can cantools)"
-        );
+    if !support::tool_present(
+        support::python_has(&["can", "cantools", "serial"]),
+        "python3 with python-can, cantools and pyserial",
+        "pip install python-can cantools pyserial",
+    ) {
         return;
     }
     let dbc = temp_path("status.dbc");
