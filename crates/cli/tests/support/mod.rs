@@ -9,7 +9,7 @@
 use std::process::{Command, Stdio};
 
 /// True when `program args...` runs and exits with success (its output is discarded).
-pub fn runs(program: &str, args: &[&str]) -> bool {
+pub(crate) fn runs(program: &str, args: &[&str]) -> bool {
     Command::new(program)
         .args(args)
         .stdout(Stdio::null())
@@ -19,7 +19,7 @@ pub fn runs(program: &str, args: &[&str]) -> bool {
 }
 
 /// True when python3 can import every module named.
-pub fn python_has(modules: &[&str]) -> bool {
+pub(crate) fn python_has(modules: &[&str]) -> bool {
     runs(
         "python3",
         &["-c", &format!("import {}", modules.join(", "))],
@@ -28,7 +28,7 @@ pub fn python_has(modules: &[&str]) -> bool {
 
 /// Whether a test that needs `what` may run: true when `present`; otherwise prints a SKIPPED
 /// line naming the install command and returns false, or panics under `CI=true`.
-pub fn tool_present(present: bool, what: &str, install: &str) -> bool {
+pub(crate) fn tool_present(present: bool, what: &str, install: &str) -> bool {
     if present {
         return true;
     }
