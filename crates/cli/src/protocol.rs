@@ -1,23 +1,35 @@
 //! `tessera protocol ...`: inspect the CAN protocol, export it for standard tools, decode logs.
 
 use std::io::{BufRead, Write};
+use std::ops::RangeInclusive;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
-use tessera_protocol::{COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing};
+use tessera_protocol::{Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing};
 
 /// Protocol tools.
 #[derive(Subcommand)]
 pub(crate) enum ProtocolCmd {
-    /// Write a DBC file describing every message and signal (cantools, SavvyCAN, Wireshark).
+    /// Write a DBC file describing every message and signal (cantools, SavvyCAN, CANalyzer).
+    ///
+    /// By default the file is for a masked look-up: one address, sequence 0, every reply code
+    /// (cantools: `load_file(path, frame_id_mask=0x1FE0000F)`). With `--addresses` it lists
+    /// every identifier of those addresses exactly, for tools that match exact identifiers.
     Dbc {
         /// Output file (default: standard output).
         #[arg(short, long)]
         out: Option<PathBuf>,
-        /// Address baked into the identifiers, e.g. m0.b0.p0 (DBC matches exact identifiers).
-        #[arg(long, default_value = "m0.b0.p0")]
+        /// Address of the masked file, e.g. m0.b0.p0.
+        #[arg(long, default_value = "m0.b0.p0", conflicts_with = "addresses")]
         address: String,
+        /// Exact file: these addresses, comma-separated (m3.b1.p7, m3.b1, m3, segment,
+        /// unassigned), every sequence number of `--seq` and every reply code.
+        #[arg(long, value_delimiter = ',')]
+        addresses: Vec<String>,
+        /// Sequence numbers of an exact file: N or FIRST-LAST within 0-63.
+        #[arg(long, default_value = "0-63", requires = "addresses")]
+        seq: String,
     },
     /// Decode `candump -L` lines (from a file, or standard input) into readable messages.
     Decode {
@@ -46,18 +58,14 @@ pub(crate) enum ProtocolCmd {
 
 pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
     match cmd {
-        ProtocolCmd::Dbc { out, address } => {
-            let address = address
-                .parse()
-                .map_err(|e| anyhow::anyhow!("--address {address:?}: {e} (use m<0-11>.b<0-2>.p<0-20>, m<m>.b<b>, m<m> or segment)"))?;
-            let mut text = String::new();
-            dbc::write_dbc(&mut text, address).context("formatting the DBC file")?;
-            match out {
-                Some(path) => std::fs::write(&path, text)
-                    .with_context(|| format!("writing {}", path.display()))?,
-                None => std::io::stdout().write_all(text.as_bytes())?,
-            }
-            Ok(())
+        ProtocolCmd::Dbc {
+            out,
+            address,
+            addresses,
+            seq,
+        } => {
+            let text = dbc_text(&address, &addresses, &seq)?;
+            write_output(out.as_deref(), &text)
         }
         ProtocolCmd::Decode { file, strict } => {
             let reader: Box<dyn BufRead> = match &file {
@@ -117,6 +125,65 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
             );
             Ok(())
         }
+    }
+}
+
+fn parse_address(flag: &str, text: &str) -> Result<Address> {
+    text.trim().parse().map_err(|e| {
+        anyhow::anyhow!(
+            "{flag} {text:?}: {e} (use m<0-11>.b<0-2>.p<0-20>, m<m>.b<b>, m<m>, segment or unassigned)"
+        )
+    })
+}
+
+/// `N` or `FIRST-LAST`, within the 6-bit sequence field.
+fn parse_seq_range(text: &str) -> Result<RangeInclusive<u8>> {
+    let num = |s: &str| -> Result<u8> {
+        let v: u8 = s
+            .trim()
+            .parse()
+            .with_context(|| format!("--seq {text:?}: {s:?} is not a number"))?;
+        if v > 63 {
+            bail!("--seq {text:?}: sequence numbers are 0-63 (6 bits)");
+        }
+        Ok(v)
+    };
+    let (a, b) = match text.split_once('-') {
+        Some((a, b)) => (num(a)?, num(b)?),
+        None => (num(text)?, num(text)?),
+    };
+    if a > b {
+        bail!("--seq {text:?}: the first number is above the last");
+    }
+    Ok(a..=b)
+}
+
+fn dbc_text(address: &str, addresses: &[String], seq: &str) -> Result<String> {
+    let mut text = String::new();
+    if addresses.is_empty() {
+        let a = parse_address("--address", address)?;
+        dbc::write_dbc(&mut text, a).context("formatting the DBC file")?;
+    } else {
+        let list = addresses
+            .iter()
+            .map(|a| parse_address("--addresses", a))
+            .collect::<Result<Vec<_>>>()?;
+        let opts = dbc::DbcOptions {
+            addresses: &list,
+            seqs: parse_seq_range(seq)?,
+        };
+        dbc::write_dbc_with(&mut text, &opts).context("formatting the DBC file")?;
+    }
+    Ok(text)
+}
+
+/// Writes `text` to `path`, or to standard output.
+fn write_output(path: Option<&std::path::Path>, text: &str) -> Result<()> {
+    match path {
+        Some(path) => {
+            std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+        }
+        None => Ok(std::io::stdout().write_all(text.as_bytes())?),
     }
 }
 

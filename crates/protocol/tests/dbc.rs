@@ -4,7 +4,7 @@
 
 use can_dbc::{ByteOrder, DBC, MessageId, MultiplexIndicator, ValueType};
 use proptest::prelude::*;
-use tessera_protocol::dbc::{MESSAGES, Mux, write_dbc};
+use tessera_protocol::dbc::{self, DbcOptions, Entry, MESSAGES, Mux, write_dbc};
 use tessera_protocol::*;
 
 mod common;
@@ -20,29 +20,41 @@ fn dbc_text(address: Address) -> String {
     s
 }
 
+fn entries(opts: &DbcOptions<'_>) -> Vec<Entry> {
+    let mut v = Vec::new();
+    opts.entries(&mut |e| {
+        v.push(e);
+        Ok(())
+    })
+    .unwrap();
+    v
+}
+
+fn entry_name(e: &Entry, qualified: bool) -> String {
+    let mut s = String::new();
+    e.name(qualified, &mut s).unwrap();
+    s
+}
+
 #[test]
 fn dbc_parses_and_matches_the_table() {
     let text = dbc_text(node0());
     let dbc = DBC::from_slice(text.as_bytes())
         .unwrap_or_else(|e| panic!("can-dbc refused the file: {e:?}"));
-    assert_eq!(dbc.messages().len(), MESSAGES.len());
-    for m in MESSAGES {
-        let id = m.id(node0());
+    let all = entries(&DbcOptions::masked(&[node0()]));
+    assert_eq!(dbc.messages().len(), all.len());
+    for e in &all {
+        let id = e.id();
+        let name = entry_name(e, false);
         let parsed = dbc
             .messages()
             .iter()
             .find(|p| *p.message_id() == MessageId::Extended(id))
-            .unwrap_or_else(|| panic!("{:?} {:?} missing (id {id:#x})", m.command, m.direction));
-        let mut name = String::new();
-        m.name(&mut name).unwrap();
+            .unwrap_or_else(|| panic!("{name} missing (id {id:#x})"));
         assert_eq!(parsed.message_name(), &name);
-        assert_eq!(*parsed.message_size(), u64::from(m.dlc), "{name} dlc");
-        assert_eq!(
-            parsed.signals().len(),
-            m.signals.len(),
-            "{name} signal count"
-        );
-        for (s, p) in m.signals.iter().zip(parsed.signals()) {
+        assert_eq!(*parsed.message_size(), u64::from(e.dlc), "{name} dlc");
+        assert_eq!(parsed.signals().len(), e.signals.len(), "{name} signals");
+        for (s, p) in e.signals.iter().zip(parsed.signals()) {
             assert_eq!(p.name(), s.name);
             assert_eq!(p.start_bit, u64::from(s.start), "{name}.{}", s.name);
             assert_eq!(p.signal_size, u64::from(s.len), "{name}.{}", s.name);
@@ -63,6 +75,116 @@ fn dbc_parses_and_matches_the_table() {
             assert_eq!(mux, s.mux);
         }
     }
+}
+
+#[test]
+fn masked_lookup_tells_every_reply_code_apart() {
+    let all = entries(&DbcOptions::masked(&[node0()]));
+    let mut keys: Vec<u32> = all.iter().map(|e| e.id() & dbc::DBC_MASK).collect();
+    keys.sort_unstable();
+    let n = keys.len();
+    keys.dedup();
+    assert_eq!(keys.len(), n, "two messages share a masked identifier");
+    // A refusal from any node, any sequence, finds the refusal message, not the acknowledgement.
+    let other = NodeId::new(7, 2, 13).unwrap();
+    let f = Message::reply_from(
+        other,
+        CommandCode::Arm,
+        Seq::new(41).unwrap(),
+        ReplyCode::NotDatumed,
+        Reply::Rejected(Status::COLLISION_ALPHA),
+    )
+    .unwrap()
+    .to_frame();
+    let hit = all
+        .iter()
+        .find(|e| e.id() == f.id() & dbc::DBC_MASK | (e.id() & !dbc::DBC_MASK))
+        .unwrap();
+    assert_eq!(entry_name(hit, false), "arm_rep_not_datumed");
+    assert_eq!((hit.dlc, hit.signals), (4, dbc::REFUSAL));
+    // Receipts keep their typed payload whatever the code, as the codec reads them.
+    let receipt = dbc::reply_layout(CommandCode::TrajectoryEnd, ReplyCode::Incomplete).unwrap();
+    assert_eq!(receipt.0, 8);
+    assert_eq!(receipt.1[0].name, "received");
+}
+
+#[test]
+fn exact_file_covers_every_address_sequence_and_code() {
+    let n = Address::Node(NodeId::new(11, 2, 20).unwrap());
+    let addrs = [node0(), n, Address::Segment, Address::Unassigned];
+    let opts = DbcOptions {
+        addresses: &addrs,
+        seqs: 0..=63,
+    };
+    let mut text = String::new();
+    dbc::write_dbc_with(&mut text, &opts).unwrap();
+    let dbc = DBC::from_slice(text.as_bytes()).unwrap();
+    let all = entries(&opts);
+    assert_eq!(dbc.messages().len(), all.len());
+    let mut ids: Vec<u32> = all.iter().map(Entry::id).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert_eq!(ids.len(), all.len(), "identifiers repeat");
+    let mut names: Vec<String> = all.iter().map(|e| entry_name(e, true)).collect();
+    names.sort();
+    names.dedup();
+    assert_eq!(names.len(), all.len(), "names repeat");
+    // Every request to, and reply from, node m11.b2.p20 with sequence 37 has its identifier.
+    let want = Header::reply(
+        CommandCode::Status,
+        n,
+        Seq::new(37).unwrap(),
+        ReplyCode::Busy,
+    );
+    assert!(ids.binary_search(&want.to_raw()).is_ok());
+    let want = Header::request(CommandCode::Stop, Address::Segment, Seq::new(63).unwrap());
+    assert!(ids.binary_search(&want.to_raw()).is_ok());
+    // No group sends replies; the segment receives only broadcastable requests.
+    assert!(all.iter().all(|e| e.address != Some(Address::Segment)
+        || (e.message.direction == Direction::ToNode && e.message.command.info().broadcast)));
+}
+
+#[test]
+fn ranges_are_exact_integers() {
+    let text = dbc_text(node0());
+    assert!(
+        !text.contains("18446744073709552000"),
+        "a 64-bit maximum rounded through f64"
+    );
+    assert!(text.contains(" SG_ received : 0|64@1+ (1,0) [0|18446744073709551615] "));
+    assert!(text.contains(" SG_ alpha : 0|32@1- (0.0005,0) [-1073741.824|1073741.8235] \"deg\""));
+    assert!(text.contains(" SG_ status : 0|32@1+ (1,0) [0|4294967295] "));
+}
+
+#[test]
+fn firmware_version_is_major_minor_patch() {
+    let n = NodeId::new(0, 0, 0).unwrap();
+    let f = Message::reply_from(
+        n,
+        CommandCode::Identify,
+        Seq::default(),
+        ReplyCode::Ok,
+        Reply::Identity(Identity::Version {
+            firmware: FirmwareVersion::new(3, 14, 1592),
+            protocol: 2,
+            program: Program::Application,
+        }),
+    )
+    .unwrap()
+    .to_frame();
+    let m = dbc::message(CommandCode::Identify, Direction::ToHost).unwrap();
+    let get = |name: &str| {
+        let s = m.signals.iter().find(|s| s.name == name).unwrap();
+        extract(f.data(), s.start, s.len, s.signed)
+    };
+    assert_eq!(
+        (
+            get("firmware_major"),
+            get("firmware_minor"),
+            get("firmware_patch")
+        ),
+        (3, 14, 1592)
+    );
 }
 
 #[test]

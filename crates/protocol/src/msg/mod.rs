@@ -130,7 +130,7 @@ pub enum Message {
     },
 }
 
-fn address_allowed(command: CommandCode, address: Address) -> bool {
+pub(crate) fn address_allowed(command: CommandCode, address: Address) -> bool {
     match address {
         Address::Node(_) => true,
         Address::Unassigned => {

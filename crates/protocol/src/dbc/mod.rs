@@ -1,54 +1,68 @@
-//! DBC export: a description of every Tessera message and signal for standard CAN tools
-//! (cantools, SavvyCAN, Wireshark, Vector tools).
+//! The signal layout of every Tessera message, for standard CAN tools: the DBC export
+//! ([`write_dbc`], for cantools, SavvyCAN, CANalyzer, canmatrix) and the Wireshark dissector
+//! ([`crate::wireshark`]) are both generated from [`MESSAGES`], so the two never disagree.
 //!
-//! A DBC file matches frames by exact identifier, but Tessera identifiers also carry the
-//! address, sequence number and reply code. [`write_dbc`] therefore writes each message with
-//! those fields set for one chosen address (by default node `m0.b0.p0`) and sequence 0, and the
-//! file's comments give the mask `0x1FE00000` that selects command and direction. To decode any
-//! node's traffic with cantools, mask the identifier: `db.get_message_by_frame_id(id &
-//! 0x1FE00000 | base)`; `tessera protocol decode` needs no mask.
+//! A DBC file matches frames by exact identifier, but a Tessera identifier also carries the
+//! address, the sequence number and the reply code. Two kinds of file are written:
+//!
+//! * **masked** (the default): one address (node `m0.b0.p0`), sequence 0, and a message for
+//!   every reply code. Tools that can mask the identifier before the look-up decode every
+//!   node's traffic: cantools with `load_file(path, frame_id_mask=0x1FE0000F)` ([`DBC_MASK`]:
+//!   command, direction and reply code);
+//! * **exact** ([`DbcOptions::addresses`] and [`DbcOptions::seqs`]): every listed address times
+//!   every listed sequence number times every reply code, for tools that only match exact
+//!   identifiers (cantools' plain decoder, SavvyCAN, CANalyzer). Such a file grows by about
+//!   500 messages per address and sequence number.
+//!
+//! Firmware chunks (`update_data`) carry a 16-bit chunk index in the identifier; the file holds
+//! chunks 0-15 of session 0 (all that the masked look-up needs); the dissector decodes every
+//! chunk.
 //!
 //! [`MESSAGES`] is checked against the codecs by the crate's tests: every bit a codec writes is
 //! covered by a signal, and signals never overlap.
+
+mod write;
+
+pub use write::{DEFAULT_ADDRESS, DbcOptions, write_dbc, write_dbc_with};
 
 use core::fmt::{self, Write};
 
 use crate::command::{CommandCode, Origin};
 use crate::id::{Address, BulkId, Direction, Header, Seq};
-use crate::msg::types::{
-    Axes, AxisDrive, AxisSel, ConfigKey, FaultKind, IdentifyPage, LowPowerMode, Program, Trigger,
-    UpdateState,
-};
+use crate::msg::reply::Reply;
 use crate::reply_code::ReplyCode;
 use crate::status::Status;
 
 /// Mask of the identifier bits (command and direction) that name a message.
 pub const MESSAGE_ID_MASK: u32 = 0x1FE0_0000;
+/// Mask of the identifier bits that a masked DBC look-up keeps: command, direction and reply
+/// code (a refusal is its own message).
+pub const DBC_MASK: u32 = MESSAGE_ID_MASK | crate::id::REPLY_MASK;
 
 /// A value table attached to an enumerated signal.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Values {
     /// No table.
     None,
-    /// [`AxisDrive`].
+    /// [`crate::AxisDrive`].
     AxisDrive,
-    /// [`Axes`].
+    /// [`crate::Axes`].
     Axes,
-    /// [`Trigger`].
+    /// [`crate::Trigger`].
     Trigger,
-    /// [`ConfigKey`].
+    /// [`crate::ConfigKey`].
     ConfigKey,
-    /// [`AxisSel`].
+    /// [`crate::AxisSel`].
     AxisSel,
-    /// [`IdentifyPage`].
+    /// [`crate::IdentifyPage`].
     IdentifyPage,
-    /// [`LowPowerMode`].
+    /// [`crate::LowPowerMode`].
     LowPowerMode,
-    /// [`FaultKind`].
+    /// [`crate::FaultKind`].
     FaultKind,
-    /// [`UpdateState`].
+    /// [`crate::UpdateState`].
     UpdateState,
-    /// [`Program`].
+    /// [`crate::Program`].
     Program,
 }
 
@@ -326,12 +340,19 @@ pub const MESSAGES: &[Message] = &[
             case(sig("uid_bytes_0_6", 8, 56), 0),
             case(sig("uid_bytes_7_11", 8, 40), 1),
             case(sig("hardware_id", 48, 16), 1),
-            case(sig("firmware_version", 8, 32), 2),
+            // FirmwareVersion::to_u32: patch in the low 16 bits, minor, then major.
+            case(sig("firmware_patch", 8, 16), 2),
+            case(sig("firmware_minor", 24, 8), 2),
+            case(sig("firmware_major", 32, 8), 2),
             case(sig("protocol_version", 40, 8), 2),
             case(vals(sig("program", 48, 8), Values::Program), 2),
             case(sig("reserved", 56, 8), 2),
-            case(sig("installed_version", 8, 32), 3),
-            case(sig("installed_flags", 40, 8), 3),
+            case(sig("installed_patch", 8, 16), 3),
+            case(sig("installed_minor", 24, 8), 3),
+            case(sig("installed_major", 32, 8), 3),
+            case(sig("installed_header_valid", 40, 1), 3),
+            case(sig("installed_bootable", 41, 1), 3),
+            case(sig("installed_flags_reserved", 42, 6), 3),
             case(sig("installed_reserved", 48, 16), 3),
         ],
     ),
@@ -409,199 +430,205 @@ pub const MESSAGES: &[Message] = &[
     ),
 ];
 
-impl Message {
-    /// The DBC name: `<command>_req`, `<command>_rep`, or `<command>` for node reports.
-    pub fn name(&self, out: &mut impl Write) -> fmt::Result {
-        let info = self.command.info();
-        match (info.origin, self.direction) {
-            (Origin::Node, _) => out.write_str(info.name),
-            (_, Direction::ToNode) => write!(out, "{}_req", info.name),
-            (_, Direction::ToHost) => write!(out, "{}_rep", info.name),
-        }
-    }
+/// The payload of a refusal ([`Reply::Rejected`]): the node's status word, so that a tool can
+/// say why (the flags are [`Status::FLAGS`]; the dissector names them).
+pub const REFUSAL: &[Signal] = &[sig("status", 0, 32)];
 
-    /// The identifier for `address` and sequence 0 (replies: reply code Ok).
-    pub fn id(&self, address: Address) -> u32 {
-        if self.command == C::UpdateData {
-            return BulkId {
-                session: 0,
-                chunk: 0,
-            }
-            .to_raw();
-        }
-        let seq = Seq::default();
-        match self.direction {
-            Direction::ToNode => Header::request(self.command, address, seq).to_raw(),
-            Direction::ToHost => Header::reply(self.command, address, seq, ReplyCode::Ok).to_raw(),
-        }
-    }
+/// The request, report or Ok-reply layout of `command` in `direction`.
+pub fn message(command: CommandCode, direction: Direction) -> Option<&'static Message> {
+    MESSAGES
+        .iter()
+        .find(|m| m.command == command && m.direction == direction)
 }
 
-fn value_table(v: Values, out: &mut impl Write) -> fmt::Result {
-    macro_rules! each {
-        ($t:ty) => {
-            for x in <$t>::ALL {
-                write!(out, " {} \"{}\"", x.to_u8(), x.name())?;
-            }
-        };
+/// The payload length and signals of a node-to-host frame of `command` with reply code `code`,
+/// as the codec decodes it: the typed layout when [`Reply::decode`] reads that payload whatever
+/// the code (trajectory receipts, update progress and verification, reports), otherwise
+/// [`REFUSAL`] for a non-Ok code.
+pub fn reply_layout(command: CommandCode, code: ReplyCode) -> Option<(u8, &'static [Signal])> {
+    let m = message(command, Direction::ToHost)?;
+    if code.is_ok() {
+        return Some((m.dlc, m.signals));
     }
-    match v {
-        Values::None => {}
-        Values::AxisDrive => each!(AxisDrive),
-        Values::Axes => each!(Axes),
-        Values::Trigger => each!(Trigger),
-        Values::ConfigKey => each!(ConfigKey),
-        Values::AxisSel => each!(AxisSel),
-        Values::IdentifyPage => each!(IdentifyPage),
-        Values::LowPowerMode => each!(LowPowerMode),
-        Values::FaultKind => each!(FaultKind),
-        Values::UpdateState => each!(UpdateState),
-        Values::Program => each!(Program),
-    }
-    Ok(())
-}
-
-fn range(s: &Signal) -> (f64, f64) {
-    let bits = i32::from(s.len);
-    let (lo, hi) = if s.signed {
-        (-(2f64.powi_int(bits - 1)), 2f64.powi_int(bits - 1) - 1.0)
+    let typed = [0u8; 8]
+        .get(..usize::from(m.dlc))
+        .and_then(|zeros| Reply::decode(command, code, zeros).ok())
+        .is_some_and(|r| !matches!(r, Reply::Rejected(_)));
+    Some(if typed {
+        (m.dlc, m.signals)
     } else {
-        (0.0, 2f64.powi_int(bits) - 1.0)
-    };
-    (lo * s.factor, hi * s.factor)
+        (4, REFUSAL)
+    })
 }
 
-trait PowiInt {
-    fn powi_int(self, n: i32) -> f64;
-}
-
-impl PowiInt for f64 {
-    // `f64::powi` lives in std; an exact power of two by repeated doubling is all we need.
-    fn powi_int(self, n: i32) -> f64 {
-        let mut r = 1.0;
-        for _ in 0..n {
-            r *= self;
-        }
-        r
-    }
-}
-
-/// Writes the DBC file. `address` chooses the address baked into the identifiers
-/// (default in the CLI: node m0.b0.p0); node-origin reports and replies use it as sender.
-pub fn write_dbc(out: &mut impl Write, address: Address) -> fmt::Result {
-    out.write_str("VERSION \"tessera-protocol\"\n\n\nNS_ :\n\tCM_\n\tBA_DEF_\n\tBA_\n\tVAL_\n\tBA_DEF_DEF_\n\nBS_:\n\nBU_: Host Node\n\n")?;
-    for m in MESSAGES {
-        let sender = if m.direction == Direction::ToNode {
-            "Host"
-        } else {
-            "Node"
-        };
-        let receiver = if m.direction == Direction::ToNode {
-            "Node"
-        } else {
-            "Host"
-        };
-        write!(out, "BO_ {} ", m.id(address) | 0x8000_0000)?;
-        m.name(out)?;
-        writeln!(out, ": {} {}", m.dlc, sender)?;
-        for s in m.signals {
-            let mux = match s.mux {
-                Mux::Plain => String8::new(),
-                Mux::Switch => String8::from(" M"),
-                Mux::Case(k) => String8::case(k),
-            };
-            let (lo, hi) = range(s);
-            writeln!(
-                out,
-                " SG_ {}{} : {}|{}@1{} ({},0) [{}|{}] \"{}\" {}",
-                s.name,
-                mux.as_str(),
-                s.start,
-                s.len,
-                if s.signed { '-' } else { '+' },
-                s.factor,
-                lo,
-                hi,
-                s.unit,
-                receiver
-            )?;
-        }
-        out.write_str("\n")?;
-    }
-    writeln!(
-        out,
-        "CM_ \"Tessera CAN protocol. Identifiers here carry address {address} and sequence 0; \
-         command and direction are bits 28..21 (mask 0x{MESSAGE_ID_MASK:08X}), address bits 20..10, \
-         sequence 9..4, reply code 3..0. update_data uses bits 20..16 for the session and 15..0 for \
-         the chunk index.\";"
-    )?;
-    for m in MESSAGES {
-        write!(out, "CM_ BO_ {} \"", m.id(address) | 0x8000_0000)?;
-        for c in m.command.doc().chars() {
-            if c != '"' {
-                out.write_char(c)?;
+/// The snake-case name of a reply code (`wrong_state`), for message names and dissector values.
+pub fn reply_code_name(code: ReplyCode, out: &mut impl Write) -> fmt::Result {
+    // The variant names are the protocol's; written out in the DBC identifier style.
+    struct Snake<'a, W: Write>(&'a mut W, bool);
+    impl<W: Write> Write for Snake<'_, W> {
+        fn write_str(&mut self, s: &str) -> fmt::Result {
+            for c in s.chars() {
+                if c.is_ascii_uppercase() {
+                    if self.1 {
+                        self.0.write_char('_')?;
+                    }
+                    self.0.write_char(c.to_ascii_lowercase())?;
+                } else {
+                    self.0.write_char(c)?;
+                }
+                self.1 = true;
             }
+            Ok(())
         }
-        out.write_str("\";\n")?;
     }
-    out.write_str("BA_DEF_ BO_ \"VFrameFormat\" ENUM \"StandardCAN\",\"ExtendedCAN\";\n")?;
-    out.write_str("BA_DEF_DEF_ \"VFrameFormat\" \"ExtendedCAN\";\n")?;
-    for m in MESSAGES {
-        writeln!(
-            out,
-            "BA_ \"VFrameFormat\" BO_ {} 1;",
-            m.id(address) | 0x8000_0000
-        )?;
+    write!(Snake(out, false), "{code:?}")
+}
+
+/// The short form of an address inside a message name: `m3b1p7`, `m3b1`, `m3`, `segment`,
+/// `unassigned`.
+pub fn address_tag(address: Address, out: &mut impl Write) -> fmt::Result {
+    match address {
+        Address::Node(n) => write!(out, "m{}b{}p{}", n.module(), n.board(), n.positioner()),
+        Address::Board { module, board } => write!(out, "m{module}b{board}"),
+        Address::Module(m) => write!(out, "m{m}"),
+        Address::Segment => out.write_str("segment"),
+        Address::Unassigned => out.write_str("unassigned"),
     }
-    for m in MESSAGES {
-        for s in m.signals {
-            if s.values != Values::None {
-                write!(out, "VAL_ {} {}", m.id(address) | 0x8000_0000, s.name)?;
-                value_table(s.values, out)?;
-                out.write_str(" ;\n")?;
+}
+
+/// One identifier a file describes: a layout with the address, sequence and reply code (or,
+/// for firmware chunks, the chunk index) that its identifier carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Entry {
+    /// The layout in [`MESSAGES`] (for a refusal: the reply it refuses).
+    pub message: &'static Message,
+    /// Reply code of a node-to-host frame (Ok for requests and reports).
+    pub code: ReplyCode,
+    /// Address (firmware chunks: none).
+    pub address: Option<Address>,
+    /// Sequence number, or the chunk index of a firmware chunk.
+    pub seq: u16,
+    /// Payload length.
+    pub dlc: u8,
+    /// Signals.
+    pub signals: &'static [Signal],
+}
+
+/// Firmware chunks a file describes (session 0, chunks `0..BULK_ENTRIES`): the low four bits
+/// of the chunk index fall inside [`DBC_MASK`].
+pub const BULK_ENTRIES: u16 = 16;
+
+impl Entry {
+    /// The 29-bit identifier.
+    pub fn id(&self) -> u32 {
+        let seq = Seq::new((self.seq & 0x3F) as u8).unwrap_or_default();
+        match (self.address, self.message.direction) {
+            (None, _) => BulkId {
+                session: 0,
+                chunk: self.seq,
+            }
+            .to_raw(),
+            (Some(a), Direction::ToNode) => Header::request(self.message.command, a, seq).to_raw(),
+            (Some(a), Direction::ToHost) => {
+                Header::reply(self.message.command, a, seq, self.code).to_raw()
             }
         }
     }
-    Ok(())
-}
 
-/// A tiny inline string for the multiplexer marker (no allocator here).
-struct String8 {
-    b: [u8; 8],
-    n: usize,
-}
-
-impl String8 {
-    const fn new() -> Self {
-        Self { b: [0; 8], n: 0 }
-    }
-
-    fn from(s: &str) -> Self {
-        let mut out = Self::new();
-        for (d, c) in out.b.iter_mut().zip(s.bytes()) {
-            *d = c;
-            out.n += 1;
+    /// The message name: `<command>_req`, `<command>_rep`, `<command>` for node reports, then
+    /// `_<reply code>` for a refusal, then `_<address>_s<seq>` when `qualified`; firmware chunks
+    /// are `update_data` and `update_data_<chunk>`.
+    pub fn name(&self, qualified: bool, out: &mut impl Write) -> fmt::Result {
+        let info = self.message.command.info();
+        if self.address.is_none() {
+            out.write_str(info.name)?;
+            if self.seq != 0 {
+                write!(out, "_{}", self.seq)?;
+            }
+            return Ok(());
         }
-        out
-    }
-
-    fn case(k: u8) -> Self {
-        let mut out = Self::new();
-        let _ = write!(out, " m{k}");
-        out
-    }
-
-    fn as_str(&self) -> &str {
-        core::str::from_utf8(self.b.get(..self.n).unwrap_or(&[])).unwrap_or("")
-    }
-}
-
-impl Write for String8 {
-    fn write_str(&mut self, s: &str) -> fmt::Result {
-        for c in s.bytes() {
-            *self.b.get_mut(self.n).ok_or(fmt::Error)? = c;
-            self.n += 1;
+        match (info.origin, self.message.direction) {
+            (Origin::Node, _) => out.write_str(info.name)?,
+            (_, Direction::ToNode) => write!(out, "{}_req", info.name)?,
+            (_, Direction::ToHost) => write!(out, "{}_rep", info.name)?,
+        }
+        if !self.code.is_ok() {
+            out.write_char('_')?;
+            reply_code_name(self.code, out)?;
+        }
+        if let (true, Some(a)) = (qualified, self.address) {
+            out.write_char('_')?;
+            address_tag(a, out)?;
+            write!(out, "_s{}", self.seq)?;
         }
         Ok(())
     }
+}
+
+/// Calls `f` with every identifier that frames to or from `address` with sequence `seq` can
+/// carry: each request the address may receive, and for a node (or the unassigned nodes in
+/// discovery) each reply with every reply code and each report.
+pub fn entries_for(
+    address: Address,
+    seq: u8,
+    f: &mut impl FnMut(Entry) -> fmt::Result,
+) -> fmt::Result {
+    use crate::msg::address_allowed;
+    let replies_from = !address.is_group();
+    for m in MESSAGES {
+        let command = m.command;
+        let info = command.info();
+        if command == CommandCode::UpdateData {
+            continue;
+        }
+        let entry = |code, dlc, signals| Entry {
+            message: m,
+            code,
+            address: Some(address),
+            seq: u16::from(seq),
+            dlc,
+            signals,
+        };
+        match (m.direction, info.origin) {
+            (Direction::ToNode, _) => {
+                if address_allowed(command, address) {
+                    f(entry(ReplyCode::Ok, m.dlc, m.signals))?;
+                }
+            }
+            (Direction::ToHost, Origin::Node) => {
+                if matches!(address, Address::Node(_)) {
+                    f(entry(ReplyCode::Ok, m.dlc, m.signals))?;
+                }
+            }
+            (Direction::ToHost, Origin::Host) => {
+                if !replies_from || !address_allowed(command, address) {
+                    continue;
+                }
+                for &code in ReplyCode::ALL {
+                    if let Some((dlc, signals)) = reply_layout(command, code) {
+                        f(entry(code, dlc, signals))?;
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Calls `f` with the firmware-chunk entries ([`BULK_ENTRIES`] of them).
+pub fn bulk_entries(f: &mut impl FnMut(Entry) -> fmt::Result) -> fmt::Result {
+    let Some(m) = message(CommandCode::UpdateData, Direction::ToNode) else {
+        return Ok(());
+    };
+    for chunk in 0..BULK_ENTRIES {
+        f(Entry {
+            message: m,
+            code: ReplyCode::Ok,
+            address: None,
+            seq: chunk,
+            dlc: m.dlc,
+            signals: m.signals,
+        })?;
+    }
+    Ok(())
 }
