@@ -73,6 +73,10 @@ pub(crate) struct BusArgs {
     /// Record every frame of segment 0 as a `candump -L` log.
     #[arg(long)]
     pub(crate) record: Option<String>,
+    /// Time of the recording's bus-time zero, Unix seconds (default: chosen so that the
+    /// recording's first moment is the wall clock when it began).
+    #[arg(long, value_parser = crate::slcan::unix_seconds_us)]
+    pub(crate) record_epoch: Option<u64>,
     /// Seed of every random draw of the simulation.
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
@@ -236,7 +240,12 @@ impl BusArgs {
             let f = File::create(path).with_context(|| format!("creating {path}"))?;
             let first = transports.remove(0);
             let name = first.name().to_owned();
-            transports.insert(0, Box::new(Recorder::new(first, BufWriter::new(f), &name)));
+            let out = BufWriter::new(f);
+            let rec = match self.record_epoch {
+                Some(us) => Recorder::with_epoch_us(first, out, &name, us),
+                None => Recorder::new(first, out, &name),
+            };
+            transports.insert(0, Box::new(rec));
         }
         Ok(transports)
     }

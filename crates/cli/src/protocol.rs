@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
+use tessera_host::transport::candump as candump_log;
 use tessera_protocol::{Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing};
 
 /// Protocol tools.
@@ -74,7 +75,18 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
                 )),
                 None => Box::new(std::io::BufReader::new(std::io::stdin())),
             };
-            decode_log(reader, strict)
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            let c = decode_log(reader, &mut out, &mut std::io::stderr())?;
+            out.flush()?;
+            eprintln!(
+                "{} messages decoded, {} error frames, {} lines skipped",
+                c.messages, c.error_frames, c.skipped
+            );
+            if strict && c.skipped > 0 {
+                bail!("{} lines could not be decoded (--strict)", c.skipped);
+            }
+            Ok(())
         }
         ProtocolCmd::Commands => {
             print!("{}", command_table());
@@ -187,38 +199,77 @@ fn write_output(path: Option<&std::path::Path>, text: &str) -> Result<()> {
     }
 }
 
-fn decode_log(reader: impl BufRead, strict: bool) -> Result<()> {
-    let (mut good, mut bad) = (0usize, 0usize);
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    for (n, line) in reader.lines().enumerate() {
-        let line = line.with_context(|| format!("reading line {}", n + 1))?;
-        if line.trim().is_empty() || line.trim_start().starts_with('#') {
+/// What `tessera protocol decode` found in a log.
+#[derive(Debug, Default, PartialEq, Eq)]
+struct DecodeCounts {
+    /// Tessera messages decoded.
+    messages: usize,
+    /// Error frames (shown, with their classes).
+    error_frames: usize,
+    /// Lines skipped with a note: not candump -L, other traffic, or frames that are not Tessera
+    /// messages.
+    skipped: usize,
+}
+
+/// Decodes a `candump -L` log read as bytes: messages and error frames to `out`, one note per
+/// skipped line to `notes`.
+fn decode_log(
+    mut reader: impl BufRead,
+    out: &mut impl Write,
+    notes: &mut impl Write,
+) -> Result<DecodeCounts> {
+    let mut counts = DecodeCounts::default();
+    let mut buf = Vec::new();
+    for n in 1.. {
+        buf.clear();
+        if reader
+            .read_until(b'\n', &mut buf)
+            .with_context(|| format!("reading line {n}"))?
+            == 0
+        {
+            break;
+        }
+        let text = buf.trim_ascii();
+        if text.is_empty() || text.starts_with(b"#") {
             continue;
         }
-        match candump::parse_line(&line) {
-            Ok(l) => match decode(&l.frame) {
-                Ok(msg) => {
-                    good += 1;
-                    writeln!(out, "({}.{:06}) {} {}", l.secs, l.micros, l.interface, msg)?;
-                }
-                Err(e) => {
-                    bad += 1;
-                    writeln!(out, "line {}: {}: {e}", n + 1, l.frame)?;
-                }
-            },
+        let shown = String::from_utf8_lossy(text);
+        let record = match candump_log::parse(text) {
+            Ok(r) => r,
             Err(e) => {
-                bad += 1;
-                writeln!(out, "line {}: {e}: {line}", n + 1)?;
+                counts.skipped += 1;
+                writeln!(notes, "line {n}: skipped, {e}: {shown}")?;
+                continue;
+            }
+        };
+        let stamp = format!(
+            "({}.{:06}) {}",
+            record.time_us / 1_000_000,
+            record.time_us % 1_000_000,
+            record.interface
+        );
+        if let candump_log::Body::Error { class, .. } = &record.body {
+            counts.error_frames += 1;
+            let names = candump_log::error_class_names(*class).join(", ");
+            writeln!(out, "{stamp} error frame, class {class:#05x} ({names})")?;
+            continue;
+        }
+        let decoded = record
+            .tessera_frame()
+            .map_err(|e| e.to_string())
+            .and_then(|f| decode(&f).map_err(|e| format!("{f}: {e}")));
+        match decoded {
+            Ok(msg) => {
+                counts.messages += 1;
+                writeln!(out, "{stamp} {msg}")?;
+            }
+            Err(e) => {
+                counts.skipped += 1;
+                writeln!(notes, "line {n}: skipped, {e}")?;
             }
         }
     }
-    out.flush()?;
-    eprintln!("{good} messages decoded, {bad} lines not Tessera frames");
-    if strict && bad > 0 {
-        bail!("{bad} lines could not be decoded");
-    }
-    Ok(())
+    Ok(counts)
 }
 
 /// The command table as Markdown.
@@ -262,9 +313,30 @@ mod tests {
     }
 
     #[test]
-    fn decode_reports_bad_lines() {
-        let log = "(1.000000) can0 00000000#\n(1.5) can0 123#00\nnot a line\n";
-        assert!(decode_log(std::io::Cursor::new(log), false).is_ok());
-        assert!(decode_log(std::io::Cursor::new(log), true).is_err());
+    fn decode_skips_bad_lines_with_a_note_each() {
+        let log: &[u8] = b"(1.000000) can0 00000000#\n(1.5) can0 123#00 R\nnot a line\n\
+            (1.6) can\xff0 00000000# T\n(1.7) can0 20000040#0000000000000000\n\
+            (1.8) can0 0C8A4C10#\xfe\n(1.9) can0 1FFFFFFF#00\n";
+        let (mut out, mut notes) = (Vec::new(), Vec::new());
+        let c = decode_log(log, &mut out, &mut notes).unwrap();
+        assert_eq!(
+            c,
+            DecodeCounts {
+                messages: 2,
+                error_frames: 1,
+                skipped: 4
+            }
+        );
+        let notes = String::from_utf8(notes).unwrap();
+        assert_eq!(notes.lines().count(), 4, "{notes}");
+        for n in [2, 3, 6, 7] {
+            assert!(notes.contains(&format!("line {n}: skipped")), "{notes}");
+        }
+        let out = String::from_utf8(out).unwrap();
+        assert!(
+            out.contains("(1.600000) can\u{fffd}0 host -> m0.b0.p0 stop"),
+            "{out}"
+        );
+        assert!(out.contains("error frame, class 0x040 (bus off)"), "{out}");
     }
 }

@@ -60,6 +60,13 @@ pub(crate) struct ServeArgs {
     bus: BusArgs,
 }
 
+/// `--record-epoch`: Unix seconds with an optional fraction, as microseconds.
+pub(crate) fn unix_seconds_us(text: &str) -> Result<u64, String> {
+    tessera_host::transport::candump::seconds_to_us(text.trim().as_bytes()).ok_or_else(|| {
+        format!("{text:?} is not Unix seconds (digits, an optional fraction: 1700000000.25)")
+    })
+}
+
 pub(crate) fn run(cmd: SlcanCmd) -> Result<()> {
     match cmd {
         SlcanCmd::Serve(a) => serve(a),
@@ -148,7 +155,11 @@ fn serve(a: ServeArgs) -> Result<()> {
             let f = File::create(path).with_context(|| format!("creating {path}"))?;
             let name = segment.name().to_owned();
             // Line by line, so that a log cut by Ctrl-C ends on a whole line.
-            let rec = Recorder::new(segment, LineWriter::new(f), &name);
+            let out = LineWriter::new(f);
+            let rec = match a.bus.record_epoch {
+                Some(us) => Recorder::with_epoch_us(segment, out, &name, us),
+                None => Recorder::new(segment, out, &name),
+            };
             emulator::run_as(dialect, pty.master, rec, stop, poll)?;
         }
         None => {

@@ -57,6 +57,8 @@ pub struct Segment {
     /// arbitration skips boards with nothing to send; outside, every MCU is looked at.
     tx_notes_valid: bool,
     received: Vec<Received>,
+    /// The host's frames with their end of frame, once asked for (recordings).
+    host_sent: Option<Vec<Received>>,
     syncs: Vec<(u64, usize)>,
     now_ns: u64,
 }
@@ -80,6 +82,7 @@ impl Segment {
             host_tx: VecDeque::new(),
             tx_notes_valid: false,
             received: Vec::new(),
+            host_sent: None,
             syncs: Vec::new(),
             now_ns: 0,
         }
@@ -114,6 +117,20 @@ impl Segment {
     /// Removes and returns what the host interface received, oldest first.
     pub fn take_received(&mut self) -> Vec<Received> {
         std::mem::take(&mut self.received)
+    }
+
+    /// From now on, keeps every host frame with its end-of-frame time for
+    /// [`Self::take_host_transmitted`] (a recording stamps host frames when on the wire).
+    pub fn report_host_transmissions(&mut self) {
+        self.host_sent.get_or_insert_with(Vec::new);
+    }
+
+    /// Removes and returns the host frames that completed since the last call, oldest first.
+    pub fn take_host_transmitted(&mut self) -> Vec<Received> {
+        self.host_sent
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     /// Schedules a sync-line pulse (falling edge) on `board` at `at_ns` (now if in the past).
@@ -315,6 +332,12 @@ impl Segment {
     }
 
     fn deliver(&mut self, from: Who, frame: &Frame, eof_ns: u64) {
+        if let (Who::Host, Some(sent)) = (from, self.host_sent.as_mut()) {
+            sent.push(Received {
+                at_ns: eof_ns,
+                frame: *frame,
+            });
+        }
         if from != Who::Host && !self.bus.host_drops() {
             self.received.push(Received {
                 at_ns: eof_ns,

@@ -58,6 +58,8 @@ pub struct SimSegment {
     ready: BinaryHeap<Reverse<Ready>>,
     order: u64,
     rx: VecDeque<TimedFrame>,
+    /// Host frames with their end of frame, once a recording asks for them.
+    host_sent: Option<Vec<TimedFrame>>,
     events: BinaryHeap<Reverse<u64>>,
     /// The nodes.
     pub nodes: Vec<VirtualPositioner>,
@@ -107,6 +109,7 @@ impl SimSegment {
             ready: BinaryHeap::new(),
             order: 0,
             rx: VecDeque::new(),
+            host_sent: None,
             events: BinaryHeap::new(),
             nodes,
             robots,
@@ -338,6 +341,12 @@ impl SimSegment {
             if from_host {
                 self.host_tx.pop_front();
                 self.stats.host_frames += 1;
+                if let Some(sent) = self.host_sent.as_mut() {
+                    sent.push(TimedFrame {
+                        time: BusTime(end),
+                        frame,
+                    });
+                }
                 self.now = self.now.max(t);
                 self.deliver_to_nodes(&frame, end);
             } else {
@@ -446,5 +455,16 @@ impl Transport for SimTransport {
     fn pulse_sync(&mut self) -> Result<bool, TransportError> {
         self.lock().pulse_sync();
         Ok(true)
+    }
+    fn report_transmissions(&mut self) -> bool {
+        self.lock().host_sent.get_or_insert_with(Vec::new);
+        true
+    }
+    fn take_transmitted(&mut self) -> Vec<TimedFrame> {
+        self.lock()
+            .host_sent
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 }

@@ -34,7 +34,7 @@ use tessera_protocol::Frame;
 
 use crate::time::BusTime;
 
-/// A frame with the time it was received (or, for a recording, sent).
+/// A frame with the time it was on the bus: received, or (a host frame) transmitted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TimedFrame {
     /// When the frame ended on the bus, on the transport's clock.
@@ -108,6 +108,18 @@ pub trait Transport: Send {
     fn pulse_sync(&mut self) -> Result<bool, TransportError> {
         Ok(false)
     }
+    /// Asks the transport to report each host frame once it has been on the wire
+    /// ([`Transport::take_transmitted`]), for recordings that stamp a frame with its bus time.
+    /// Returns whether it can: a simulated bus knows, SocketCAN echoes a sent frame after it
+    /// was transmitted, an slcan adapter does not say.
+    fn report_transmissions(&mut self) -> bool {
+        false
+    }
+    /// The host frames that completed on the bus since the last call, in bus order, each with
+    /// its end-of-frame time. Empty unless [`Transport::report_transmissions`] returned true.
+    fn take_transmitted(&mut self) -> Vec<TimedFrame> {
+        Vec::new()
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -128,6 +140,12 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn pulse_sync(&mut self) -> Result<bool, TransportError> {
         (**self).pulse_sync()
+    }
+    fn report_transmissions(&mut self) -> bool {
+        (**self).report_transmissions()
+    }
+    fn take_transmitted(&mut self) -> Vec<TimedFrame> {
+        (**self).take_transmitted()
     }
 }
 

@@ -125,6 +125,28 @@ impl Transport for TwinTransport {
         })
     }
 
+    fn report_transmissions(&mut self) -> bool {
+        let mut p = lock(&self.plane);
+        p.segment_mut(self.segment)
+            .map(|seg| seg.report_host_transmissions())
+            .is_ok()
+    }
+
+    fn take_transmitted(&mut self) -> Vec<TimedFrame> {
+        let mut p = lock(&self.plane);
+        p.segment_mut(self.segment)
+            .map(|seg| {
+                seg.take_host_transmitted()
+                    .into_iter()
+                    .map(|r| TimedFrame {
+                        time: BusTime(r.at_ns),
+                        frame: r.frame,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     fn pulse_sync(&mut self) -> Result<bool, TransportError> {
         let mut p = lock(&self.plane);
         let now = p.now_ns();
