@@ -7,29 +7,35 @@
 //! - **model**: sums of frame bits over the frames each scheme sends (every chunk frame of the
 //!   image, every node's reply frame with its own identifier), plus the waits the nodes impose
 //!   (page erase, double-word program) for the wall-clock time;
-//! - **simulated**: the real host driver (`BroadcastUpdate`) against one real `Bootloader` per
-//!   node on mock flash (`tessera_firmware::boot::sim`), with optional per-node frame loss.
+//! - **simulated**: the host's driver (`tessera_host::fleet::update`, as `tessera firmware
+//!   update` runs it) on a full segment of the digital twin: every MCU runs the real bootloader
+//!   and application on the twin's flash model (DS12589 timings), on a bit-timed bus with
+//!   arbitration, 3-deep receive FIFOs and optional corrupted frames (error frame, then the
+//!   transmitter retries, as CAN does).
 
 use std::time::Instant;
 
 use crate::args;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use rand::{Rng, RngCore, SeedableRng};
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tessera_firmware::boot::mock::{MOCK_HARDWARE_ID, MockBootHardware, image_header};
-use tessera_firmware::boot::sim::{self, SimNode, SimReport};
-use tessera_firmware::boot::{BroadcastUpdate, DriverConfig, NodeOutcome, UpdateReport, slot};
-use tessera_firmware::layout::{self, DOUBLE_WORD_PROGRAM_TYP_US};
-use tessera_firmware::persist;
-use tessera_firmware::record_log::RecordLog;
+use tessera_firmware::boot::mock::{MOCK_HARDWARE_ID, image_header};
+use tessera_firmware::boot::slot;
+use tessera_firmware::layout::{self, DOUBLE_WORD_PROGRAM_TYP_US, PAGE_ERASE_MAX_US};
+use tessera_geometry::Layout;
+use tessera_host::engine::EngineConfig;
+use tessera_host::fleet::update::{NoProgress, UpdateOptions, UpdateReport as HostReport};
+use tessera_host::twin::{TwinConfig, TwinFocalPlane};
 use tessera_protocol::id::POSITIONERS_PER_SEGMENT;
 use tessera_protocol::timing::{BITRATE, frame_bits};
 use tessera_protocol::units::FirmwareVersion;
 use tessera_protocol::{
-    Address, CommandCode, Frame, Id, Message, NodeId, Reply, ReplyCode, Request, Seq, crc,
+    Address, CommandCode, Frame, IdentifyPage, Identity, Message, NodeId, Program, Reply,
+    ReplyCode, Request, Seq, crc,
 };
+use tessera_twin::BusStats;
 
 /// Paper ("Scalability"): about 45 minutes to update about 1,500 boards over CAN.
 const PAPER_FOCAL_PLANE_S: f64 = 45.0 * 60.0;
@@ -37,8 +43,6 @@ const PAPER_FOCAL_PLANE_S: f64 = 45.0 * 60.0;
 /// frame once); a WST focal plane updated in under 10 s of bus time.
 const GOAL_RATIO: f64 = 1.3;
 const GOAL_FOCAL_PLANE_S: f64 = 10.0;
-/// The driver holds at most a full segment.
-const CAPACITY: usize = POSITIONERS_PER_SEGMENT as usize;
 const SESSION: u8 = 7;
 
 /// Options of `tessera bench update-model`.
@@ -54,19 +58,16 @@ pub(crate) struct UpdateModelArgs {
     /// Segments updated in parallel, each on its own bus (WST: ~32,000 positioners = 40).
     #[arg(long, default_value_t = 40, value_parser = args::positive_count::<u32>)]
     segments: u32,
-    /// Probability that a node misses a chunk frame, independently per node and frame
-    /// (pessimistic: CAN retransmits corrupted frames; real losses are resets and overruns).
+    /// Twin: fraction of frames corrupted on the wire (each costs an error frame and a
+    /// retransmission).
     #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
-    loss: f64,
-    /// Seed of the image bytes and of the losses.
+    error_rate: f64,
+    /// Seed of the image bytes and of the twin's random draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Skip the simulations (frame-bit model only).
+    /// Skip the twin (frame-bit model only).
     #[arg(long)]
     model_only: bool,
-    /// Nodes simulated for the one-at-a-time unicast figure (scaled to all nodes).
-    #[arg(long, default_value_t = 2, value_parser = args::positive_count::<u16>)]
-    unicast_sample: u16,
 }
 
 impl UpdateModelArgs {
@@ -163,8 +164,9 @@ fn model(image: &[u8], nodes: &[NodeId]) -> Result<Model> {
         + request_bits(group, Request::UpdateEnd)?
         + request_bits(group, Request::BootApplication)?;
     let n = nodes.len() as f64;
+    // The host waits for the erase of the staging pages at the datasheet maximum (DS12589).
     let erase_wait_s =
-        f64::from(DriverConfig::new(SESSION, group, image.len() as u32).erase_wait_us) * 1e-6;
+        f64::from(slot::pages_for(image.len() as u32)) * f64::from(PAGE_ERASE_MAX_US) * 1e-6;
     Ok(Model {
         chunks: u32::from(chunks),
         raw_bits,
@@ -183,83 +185,130 @@ fn model(image: &[u8], nodes: &[NodeId]) -> Result<Model> {
     })
 }
 
-/// `count` simulated nodes of the segment, each with an old application installed.
-fn sim_nodes(ids: &[NodeId]) -> Result<Vec<SimNode>> {
-    let old = make_image(1024, 99)?;
-    ids.iter()
-        .map(|id| {
-            let mut hw = MockBootHardware::new([
-                id.module(),
-                id.board(),
-                id.positioner(),
-                0x5A,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            ]);
-            let mut log = RecordLog::open(
-                &mut hw.flash,
-                layout::CONFIG_LOG,
-                layout::CONFIG_FRAME as u16,
-                1,
-            )
-            .map_err(|e| anyhow::anyhow!("mock flash: {e}"))?;
-            log.append(
-                &mut hw.flash,
-                persist::key::NODE_ID,
-                &[id.module(), id.board(), id.positioner()],
-            )
-            .map_err(|e| anyhow::anyhow!("mock flash: {e}"))?;
-            hw.install_directly(&old)
-                .map_err(|e| anyhow::anyhow!("mock flash: {e}"))?;
-            Ok(SimNode::new(hw))
-        })
-        .collect()
-}
-
-struct SimRun {
-    sim: SimReport,
-    driver: UpdateReport,
-    booted: usize,
+/// One broadcast update on the twin.
+struct TwinRun {
+    rep: HostReport,
+    /// Bus statistics of the update (segment 0).
+    bus: BusStats,
+    /// Nodes the host asked afterwards that run the new image.
+    running_new: usize,
     host_cpu_s: f64,
 }
 
-fn simulate(image: &[u8], ids: &[NodeId], group: Address, loss: f64, seed: u64) -> Result<SimRun> {
-    let mut nodes = sim_nodes(ids)?;
-    let cfg = DriverConfig::new(SESSION, group, image.len() as u32);
-    let mut driver =
-        BroadcastUpdate::<CAPACITY>::new(cfg, image, ids).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1055);
+/// Updates the first `nodes` robots of a twin segment with `image`, with `error_rate` of the
+/// frames corrupted on the wire. The twin is one module when it holds them, else a full
+/// segment (the other robots run their application and ignore the bulk frames).
+fn simulate(image: &[u8], nodes: u16, error_rate: f64, seed: u64) -> Result<TwinRun> {
+    let preset = if nodes <= 63 { "module" } else { "segment" };
+    let layout = Layout::preset(preset).map_err(|e| anyhow!("{e}"))?;
+    let cfg = TwinConfig {
+        seed,
+        ..TwinConfig::default()
+    };
+    let tw = TwinFocalPlane::new(&layout, &cfg)?;
+    let before = {
+        let mut p = tessera_host::transport::twin::lock(&tw.plane);
+        let s = p.segments.first_mut().context("the twin has no segment")?;
+        s.bus.faults.corrupt_probability = error_rate;
+        s.bus.stats
+    };
+    let mut host_layout = layout.clone();
+    host_layout.robots.truncate(usize::from(nodes));
+    let mut fp = tw.focal_plane(host_layout, EngineConfig::default());
     let t0 = Instant::now();
-    let sim = sim::run(
-        &mut driver,
-        &mut nodes,
-        |_, f, _| {
-            loss > 0.0
-                && matches!(Id::from_raw(f.id()), Ok(Id::Bulk(_)))
-                && rng.random::<f64>() < loss
-        },
-        50_000_000,
-    );
+    let rep = fp.update_firmware(image, &UpdateOptions::default(), &NoProgress)?;
     let host_cpu_s = t0.elapsed().as_secs_f64();
-    if !sim.finished {
-        bail!("the simulated update did not finish: {sim:?}");
-    }
-    let booted = driver
-        .outcomes()
-        .filter(|(_, o)| *o == NodeOutcome::Booted)
+    let mut bus = tessera_host::transport::twin::lock(&tw.plane)
+        .segments
+        .first()
+        .map(|s| s.bus.stats)
+        .unwrap_or_default();
+    bus.busy_ns -= before.busy_ns.min(bus.busy_ns);
+    bus.retransmissions -= before.retransmissions.min(bus.retransmissions);
+    bus.rx_overflows -= before.rx_overflows.min(bus.rx_overflows);
+    let version = rep.version;
+    let ask: Vec<(usize, Request)> = (0..usize::from(nodes))
+        .map(|r| {
+            let page = IdentifyPage::Version;
+            (r, Request::Identify { page })
+        })
+        .collect();
+    let running_new = fp
+        .unicast(&ask)
+        .into_values()
+        .filter(|a| {
+            matches!(a, Ok(a) if matches!(a.reply, Reply::Identity(Identity::Version {
+                firmware, program: Program::Application, ..
+            }) if Some(firmware) == version))
+        })
         .count();
-    Ok(SimRun {
-        sim,
-        driver: driver.report(),
-        booted,
+    Ok(TwinRun {
+        rep,
+        bus,
+        running_new,
         host_cpu_s,
     })
+}
+
+/// Prints the model's rows; returns the broadcast's (bus, wall) time.
+fn model_rows(m: &Model, row: &dyn Fn(&str, f64, f64)) -> (f64, f64) {
+    let raw_s = secs(m.raw_bits);
+    row("raw limit (image chunks only)", raw_s, raw_s);
+    row(
+        "unicast, per-chunk ack (paper's scheme), model",
+        secs(m.unicast_acked_bits),
+        secs(m.unicast_acked_bits) + m.unicast_acked_wait_s,
+    );
+    row(
+        "unicast, streamed (this protocol, one node at a time), model",
+        secs(m.unicast_stream_bits),
+        secs(m.unicast_stream_bits) + m.unicast_stream_wait_s,
+    );
+    let bus = secs(m.broadcast_bits);
+    row(
+        "broadcast (this protocol), model",
+        bus,
+        bus + m.broadcast_wait_s,
+    );
+    (bus, bus + m.broadcast_wait_s)
+}
+
+/// Runs the twin row; returns the broadcast's (bus, wall) time.
+fn twin_row(a: &UpdateModelArgs, image: &[u8], row: &dyn Fn(&str, f64, f64)) -> Result<(f64, f64)> {
+    let r = simulate(image, a.nodes, a.error_rate, a.seed)?;
+    let bus_s = r.bus.busy_ns as f64 * 1e-9;
+    let wall_s = r.rep.elapsed_s();
+    row(
+        "broadcast, digital twin (host driver, real bootloaders)",
+        bus_s,
+        wall_s,
+    );
+    println!();
+    let s = r.rep.segments.first().cloned().unwrap_or_default();
+    println!(
+        "twin: {}/{} nodes verified, {} asked afterwards run the new image; {} chunk frames \
+         ({} chunks, {} repair rounds); bus: {} retransmissions of corrupted frames, {} receive-FIFO \
+         overflows; host CPU {:.1} s",
+        r.rep.verified(),
+        a.nodes,
+        r.running_new,
+        s.chunks_sent,
+        r.rep.chunks,
+        s.rounds,
+        r.bus.retransmissions,
+        r.bus.rx_overflows,
+        r.host_cpu_s
+    );
+    for (n, why) in s.failed.iter().take(10) {
+        println!("  failed {n}: {why}");
+    }
+    if r.running_new != usize::from(a.nodes) {
+        bail!(
+            "the broadcast on the twin left {} nodes without the new image",
+            usize::from(a.nodes) - r.running_new
+        );
+    }
+    Ok((bus_s, wall_s))
 }
 
 /// Runs the command.
@@ -270,8 +319,12 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
             a.nodes
         );
     }
-    if a.loss >= 1.0 {
-        bail!("--loss 1 loses every chunk: no update can finish; give a probability below 1");
+    if a.error_rate > 0.5 {
+        bail!(
+            "--error-rate {} corrupts most frames: the nodes go error-passive and the host bus-off; \
+             give at most 0.5",
+            a.error_rate
+        );
     }
     let image = make_image(a.image_len(), a.seed).context("--image-bytes")?;
     let ids: Vec<NodeId> = NodeId::all().take(usize::from(a.nodes)).collect();
@@ -299,86 +352,9 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
             human(wall_s)
         );
     };
-    row("raw limit (image chunks only)", raw_s, raw_s);
-    row(
-        "unicast, per-chunk ack (paper's scheme), model",
-        secs(m.unicast_acked_bits),
-        secs(m.unicast_acked_bits) + m.unicast_acked_wait_s,
-    );
-    row(
-        "unicast, streamed (this protocol, one node at a time), model",
-        secs(m.unicast_stream_bits),
-        secs(m.unicast_stream_bits) + m.unicast_stream_wait_s,
-    );
-    row(
-        "broadcast (this protocol), model",
-        secs(m.broadcast_bits),
-        secs(m.broadcast_bits) + m.broadcast_wait_s,
-    );
-    let mut broadcast_bus_s = secs(m.broadcast_bits);
-    let mut broadcast_wall_s = broadcast_bus_s + m.broadcast_wait_s;
+    let (mut broadcast_bus_s, mut broadcast_wall_s) = model_rows(&m, &row);
     if !a.model_only {
-        let sample: Vec<NodeId> = ids
-            .iter()
-            .copied()
-            .take(usize::from(a.unicast_sample.max(1)))
-            .collect();
-        let (mut bus, mut wall) = (0.0, 0.0);
-        for (k, id) in sample.iter().enumerate() {
-            let r = simulate(
-                &image,
-                &[*id],
-                Address::Node(*id),
-                a.loss,
-                a.seed + k as u64,
-            )?;
-            if r.booted != 1 {
-                bail!(
-                    "simulated unicast update of {id} did not complete: {:?}",
-                    r.driver
-                );
-            }
-            bus += r.sim.bus_s();
-            wall += r.sim.wall_us as f64 * 1e-6;
-        }
-        let scale = f64::from(a.nodes) / sample.len() as f64;
-        row(
-            &format!(
-                "unicast, streamed, simulated ({} nodes, scaled)",
-                sample.len()
-            ),
-            bus * scale,
-            wall * scale,
-        );
-        let r = simulate(&image, &ids, Address::Segment, a.loss, a.seed)?;
-        broadcast_bus_s = r.sim.bus_s();
-        broadcast_wall_s = r.sim.wall_us as f64 * 1e-6;
-        row(
-            "broadcast, simulated (real driver and bootloaders)",
-            broadcast_bus_s,
-            broadcast_wall_s,
-        );
-        println!();
-        println!(
-            "broadcast simulation: {}/{} nodes booted the new image; {} chunk frames ({} re-sent), {} requests ({} timed out, {} busy), {} replies; frames lost {} (loss) + {} (receive-FIFO overruns during flash stalls); host CPU {:.1} s",
-            r.booted,
-            a.nodes,
-            r.driver.chunk_frames,
-            r.driver.resent_chunks,
-            r.driver.requests,
-            r.driver.timeouts,
-            r.driver.busy_replies,
-            r.sim.reply_frames,
-            r.sim.lost,
-            r.sim.overruns,
-            r.host_cpu_s
-        );
-        if r.booted != usize::from(a.nodes) {
-            bail!(
-                "the simulated broadcast left {} nodes without the new image",
-                usize::from(a.nodes) - r.booted
-            );
-        }
+        (broadcast_bus_s, broadcast_wall_s) = twin_row(&a, &image, &row)?;
     }
     println!(
         "RAM per node: size_of::<Bootloader>() = {} bytes (the chunk map is {} bytes)",
@@ -447,5 +423,18 @@ mod tests {
         let img = make_image(len, a.seed).unwrap();
         assert_eq!(img.len(), len);
         assert!(make_image(len + 1, a.seed).is_err());
+    }
+
+    #[test]
+    fn the_twin_row_updates_every_node_of_a_module_through_corrupted_frames() {
+        let image = make_image(8192, 3).unwrap();
+        let r = simulate(&image, 63, 0.05, 1).unwrap();
+        assert_eq!(r.rep.verified(), 63, "{:?}", r.rep.segments[0].failed);
+        assert_eq!(r.running_new, 63);
+        assert!(
+            r.bus.retransmissions > 0 && r.bus.busy_ns > 0,
+            "{:?}",
+            r.bus
+        );
     }
 }
