@@ -105,6 +105,14 @@ pub const APPLICATION_IMAGE_MAX: u32 = APPLICATION.len_bytes() - APPLICATION_IMA
 /// image header's link address).
 pub const APPLICATION_VECTOR_TABLE: u32 =
     FLASH_BASE + APPLICATION.start_offset() + APPLICATION_IMAGE_OFFSET + 64;
+// The slot the host addresses images to (a wire fact of tessera-protocol) is this layout's.
+#[cfg(not(feature = "qemu-mps2"))]
+const _: () = assert!(
+    FLASH_BASE + APPLICATION.start_offset() + APPLICATION_IMAGE_OFFSET
+        == tessera_protocol::image::TESSERA_G431_IMAGE_ADDRESS
+        && APPLICATION_IMAGE_MAX == tessera_protocol::image::TESSERA_G431_IMAGE_MAX
+);
+
 /// Configuration and calibration records.
 pub const CONFIG_LOG: PageRange = PageRange {
     first: 60,

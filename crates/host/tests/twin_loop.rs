@@ -2,8 +2,8 @@
 //! physics): commissioning, the closed loop, correction-move accuracy, collision reports.
 //!
 //! `cargo test -p tessera-host --test twin_loop` (about a minute on the 2-core sandbox); the
-//! full-segment run: `cargo test -p tessera-host --release --features slow-tests --test
-//! twin_loop`.
+//! full-segment run: `cargo test -p tessera-host --release --test twin_loop --
+//! --ignored`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -318,10 +318,10 @@ fn a_blocked_arm_is_braked_and_reported_with_its_current() {
     );
 }
 
-/// A full segment (756 robots) on the twin: `cargo test -p tessera-host --release --features
-/// slow-tests --test twin_loop`.
-#[cfg(feature = "slow-tests")]
+/// A full segment (756 robots) on the twin: `cargo test -p tessera-host --release --test
+/// twin_loop -- --ignored`.
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn a_segment_reconfigures_on_the_twin() {
     let layout = Layout::preset("segment").unwrap();
     let (tw, mut fp) = twin(&layout, 1);

@@ -32,9 +32,8 @@ fn a_twin_module_answers_a_status_broadcast() {
 }
 
 /// A datum of every robot of a twin module through the fleet commands (8 s of wall time:
-/// `cargo test -p tessera-host --release --test twin_transport -- --ignored`). Every node
-/// takes the command and ends its datum one way or the other (done or faulted); at the time
-/// of writing the twin's firmware reports DATUM_FAULT on both axes (see the issue report).
+/// `cargo test -p tessera-host --release --test twin_transport -- --ignored`): every node
+/// takes the command and ends with both axes datumed, none faulted, none still running.
 #[test]
 #[ignore = "slow: 37 s of virtual time on the twin"]
 fn twin_robots_take_a_datum() {
@@ -57,13 +56,15 @@ fn twin_robots_take_a_datum() {
         d.values().find(|r| r.is_err())
     );
     let st = fp.status();
-    let ended = tessera_protocol::Status(
-        tessera_protocol::Status::DATUM_ALPHA.0 | tessera_protocol::Status::DATUM_FAULT_ALPHA.0,
-    );
+    use tessera_protocol::Status;
+    let datumed = Status(Status::DATUM_ALPHA.0 | Status::DATUM_BETA.0);
+    let wrong =
+        Status(Status::DATUM_FAULT_ALPHA.0 | Status::DATUM_FAULT_BETA.0 | Status::DATUM_RUNNING.0);
+    assert_eq!(st.len(), 63);
     for s in st.values() {
         let s = s.as_ref().unwrap();
         assert!(
-            s.flags.intersects(ended) && !s.flags.contains(tessera_protocol::Status::DATUM_RUNNING),
+            s.flags.contains(datumed) && !s.flags.intersects(wrong),
             "{}",
             s.flags
         );

@@ -70,7 +70,11 @@ fn running(fp: &mut FocalPlane) -> Vec<(Program, FirmwareVersion)> {
 }
 
 fn image(len: usize) -> Vec<u8> {
-    pack_image(&synthetic_body(len, 7), 0x0431, V2)
+    pack_image(
+        &synthetic_body(len, 7),
+        tessera_protocol::image::TESSERA_G431_HARDWARE_ID,
+        V2,
+    )
 }
 
 fn assert_all_new(rep: &UpdateReport, fp: &mut FocalPlane) {

@@ -9,7 +9,7 @@ use tessera_metrology::Camera;
 use tessera_metrology::fits::{FitsFormat, write_fits};
 
 #[test]
-#[ignore]
+#[ignore = "needs python3 with astropy; .ci/run installs it and runs this"]
 fn fits_is_read_identically_by_astropy() {
     let mut cam = Camera::covering(20.0);
     cam.exposure.date_obs = Some("2031-05-04T03:02:01.500".into());

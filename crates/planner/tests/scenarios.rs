@@ -167,11 +167,11 @@ fn both_engines_on_both_instruments() {
     }
 }
 
-/// SDSS-V at full size (547 robots), several seeds: the issue-6 goal, 99.9 % (BENCHMARKS.md:
+/// SDSS-V at full size (547 robots), several seeds: the goal, 99.9 % (BENCHMARKS.md:
 /// 100 % on the benchmark's 16 seeds, 99.96 % on 16 others). `cargo test -p tessera-planner
-/// --release --features slow-tests`.
-#[cfg(feature = "slow-tests")]
+/// --release -- --ignored`.
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn sdss_v_full_size() {
     let l = Layout::sdss_v().unwrap();
     let n = l.robots.len();
@@ -187,9 +187,9 @@ fn sdss_v_full_size() {
     assert!(s >= 0.999, "success {s}");
 }
 
-/// MUST and WST at full scale (slow in debug): `cargo test -p tessera-planner --release --features slow-tests`.
-#[cfg(feature = "slow-tests")]
+/// MUST and WST at full scale (slow in debug): `cargo test -p tessera-planner --release -- --ignored`.
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn must_and_wst_reach_999_per_mille() {
     for (l, seed) in [(Layout::must().unwrap(), 1), (Layout::wst().unwrap(), 2)] {
         let (s, out) = run(
@@ -209,9 +209,9 @@ fn must_and_wst_reach_999_per_mille() {
 }
 
 /// Many seeds, disabled robots, perturbed calibration, both instruments: never an error, never
-/// a verifier finding. `cargo test -p tessera-planner --release --features slow-tests`.
-#[cfg(feature = "slow-tests")]
+/// a verifier finding. `cargo test -p tessera-planner --release -- --ignored`.
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn many_seeds_never_collide() {
     let mut layouts = vec![
         Layout::segment(InstrumentConfig::tessera()).unwrap(),

@@ -29,6 +29,14 @@ pub const IMAGE_MAGIC: [u8; 4] = *b"TSFW";
 /// Hardware id of the Tessera positioner board (STM32G431, after its part number): what the
 /// board's `identify` reports and the images built for it carry.
 pub const TESSERA_G431_HARDWARE_ID: u16 = 0x0431;
+/// Where the Tessera board's application image starts (its header's address, which an image
+/// built for the board carries): flash at 0x0800_0000 (RM0440 2.2), the application slot from
+/// page 12 of 2 KiB, and the header 448 bytes in, so that the vector table after it is 512-byte
+/// aligned for VTOR (ARMv7-M ARM B3.2.5). The firmware's flash layout is checked against it.
+pub const TESSERA_G431_IMAGE_ADDRESS: u32 = 0x0800_0000 + 12 * 2048 + 448;
+/// Largest image, header included, the Tessera board's application slot (23 pages of 2 KiB from
+/// [`TESSERA_G431_IMAGE_ADDRESS`]) holds: 46,656 bytes.
+pub const TESSERA_G431_IMAGE_MAX: u32 = 23 * 2048 - 448;
 /// Current header format.
 pub const IMAGE_FORMAT_VERSION: u16 = 1;
 /// Header length in bytes.

@@ -87,8 +87,8 @@ fn the_default_lead_is_the_twins_calibration() {
     assert!(sd < 1.5, "spread {sd:.2}");
 }
 
-#[cfg(feature = "slow-tests")]
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn how_the_lead_moves_with_the_conditions() {
     let base = no_backlash;
     let scaled = |f: &dyn Fn(&mut tessera_twin::params::AxisParams)| {
@@ -178,10 +178,20 @@ fn zero_errors(cfg: &BoardConfig, boards: u64) -> (Vec<f64>, usize) {
 /// stop stiffness, load angle and friction, plus its stop's own angle (printed apart).
 #[test]
 fn across_the_spread_one_default_lead_leaves_a_per_robot_datum_error() {
+    datum_error_across_the_spread(1);
+}
+
+/// The same over six boards (126 robots): the figure BENCHMARKS.md quotes.
+#[test]
+#[ignore = "slow: six boards of datums; .ci/run runs it in release"]
+fn across_the_spread_on_six_boards() {
+    datum_error_across_the_spread(6);
+}
+
+fn datum_error_across_the_spread(boards: u64) {
     let mut cfg = no_backlash();
     cfg.spread = tessera_twin::World::Adversarial.axis_spread();
     cfg.spread.backlash_deg = tessera_twin::Tolerance::Exact;
-    let boards = if cfg!(feature = "slow-tests") { 6 } else { 1 };
     let um = |deg: f64| deg.to_radians() * 3.6e3;
     let mut lead_only = cfg.clone();
     lead_only.spread.stop_angle_deg = tessera_twin::Tolerance::Exact;

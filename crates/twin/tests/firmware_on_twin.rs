@@ -289,8 +289,8 @@ fn brownout_detected_on_vdd_alone_tears_the_save() {
 }
 
 /// Both designs at 20 random instants each (slow): the figures of BENCHMARKS.md "Validation".
-#[cfg(feature = "slow-tests")]
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn brownouts_at_random_instants_both_designs() {
     for (name, pvd) in [
         (

@@ -1,5 +1,5 @@
 //! Validation against the paper's figures ("Performance Analysis"). The quick checks run by
-//! default; the long ones need `--features slow-tests` (run them with `--release`).
+//! default; the long ones are ignored (`cargo test -p tessera-twin --release -- --ignored`).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
 use tessera_geometry::{JointAngles, Point2, RobotCalibration};
@@ -86,8 +86,8 @@ fn uncalibrated_rotor_offset_gives_errors_of_a_few_microns() {
     assert!(median > 1.0, "median {median:.2} um");
 }
 
-#[cfg(feature = "slow-tests")]
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn uncalibrated_monte_carlo_over_ten_boards() {
     let mut e = uncalibrated_monte_carlo(0..10);
     e.sort_by(f64::total_cmp);
@@ -242,8 +242,8 @@ fn after_datum_the_end_effector_error_is_within_5_um() {
     assert!(max < 5.0, "worst case {max:.2} um");
 }
 
-#[cfg(feature = "slow-tests")]
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn after_datum_monte_carlo_over_ten_boards() {
     let mut e = calibrated_monte_carlo(0..10);
     e.sort_by(f64::total_cmp);
@@ -346,8 +346,8 @@ fn ten_datum_cycles_find_the_stop_within_50_um() {
     assert_at_the_stop(mean);
 }
 
-#[cfg(feature = "slow-tests")]
 #[test]
+#[ignore = "slow: .ci/run runs it in release"]
 fn datum_repeatability_over_100_cycles_is_within_50_um() {
     let o = datum_offsets(100, 21);
     eprintln!(

@@ -21,8 +21,8 @@ pub const BOOT_MOCK_PAGES: usize = (PAGE_COUNT - APPLICATION.first) as usize;
 /// can send bursts of requests before draining).
 pub const BOOT_TX_DEPTH: usize = 8;
 
-/// Hardware id of the mock (the STM32G431 assumption).
-pub const MOCK_HARDWARE_ID: u16 = 0x0431;
+/// Hardware id of the mock: the Tessera STM32G431 board's.
+pub const MOCK_HARDWARE_ID: u16 = tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 
 /// The mock MCU.
 #[derive(Clone)]

@@ -213,10 +213,12 @@ fn process_cpu_s() -> Option<f64> {
 }
 
 /// Solve time and accuracy at WST scale (32,004 robots, 1,524 fiducials), 1 and 2 exposures
-/// per iteration. Prints; run with
+/// per iteration. Prints the times (BENCHMARKS.md "Closed loop at scale"); asserts the
+/// estimate errors it quotes at the default tolerance: 0.94 um after three solves with one
+/// exposure per image, 0.71 um with two. Run with
 /// `cargo test --release -p tessera-host --lib wst_scale -- --ignored --nocapture`.
 #[test]
-#[ignore = "WST-scale timing run (seconds); prints figures"]
+#[ignore = "slow: WST-scale solves (seconds in release); .ci/run runs it in release"]
 fn wst_scale_solve_figures() {
     // `ESTIMATOR_TOLERANCES=1e-3,1e-2` sweeps the solver tolerance.
     let tolerances: Vec<f64> = std::env::var("ESTIMATOR_TOLERANCES")
@@ -235,6 +237,23 @@ fn wst_scale_solve_figures() {
                  CPU s {:.2?}, iterations {:?}, estimate error um {:.4?}, final {:.4} um",
                 o.solve_s, o.solve_cpu_s, o.iterations, o.estimate_rms_um, o.final_rms_um
             );
+            if tolerance == EstimatorConfig::default().tolerance {
+                let last = *o.estimate_rms_um.last().unwrap();
+                let (lo, hi) = if exposures == 1 {
+                    (0.75, 1.15)
+                } else {
+                    (0.55, 0.9)
+                };
+                assert!(
+                    (lo..hi).contains(&last),
+                    "{exposures} exposure(s): {last:.3} um"
+                );
+                assert!(
+                    o.estimate_rms_um.windows(2).all(|w| w[1] < w[0]),
+                    "{:?}",
+                    o.estimate_rms_um
+                );
+            }
         }
     }
 }

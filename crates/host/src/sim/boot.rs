@@ -20,13 +20,12 @@ use super::node::{Out, VirtualPositioner};
 
 /// Version the virtual bootloader reports.
 pub const BOOTLOADER_VERSION: FirmwareVersion = FirmwareVersion::new(1, 0, 0);
-/// Application slot start (the image header's address): `FLASH_BASE + 12 pages + 448`, mirrored
-/// from `tessera_firmware::layout::{APPLICATION, APPLICATION_IMAGE_OFFSET}`.
-pub const APP_IMAGE_ADDRESS: u32 = 0x0800_0000 + 12 * 2048 + 448;
-/// Largest image, header included (`tessera_firmware::layout::APPLICATION_IMAGE_MAX`).
-pub const APP_IMAGE_MAX: u32 = 23 * 2048 - 448;
-/// Hardware id of the Tessera board (`tessera_firmware::mock`: STM32G431 board 0x0431).
-pub const HARDWARE_ID: u16 = 0x0431;
+/// Application slot start (the image header's address).
+pub const APP_IMAGE_ADDRESS: u32 = tessera_protocol::image::TESSERA_G431_IMAGE_ADDRESS;
+/// Largest image, header included.
+pub const APP_IMAGE_MAX: u32 = tessera_protocol::image::TESSERA_G431_IMAGE_MAX;
+/// Hardware id of the Tessera board.
+pub const HARDWARE_ID: u16 = tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 /// Page erase time, s (STM32G4 datasheet typical 22 ms).
 pub const PAGE_ERASE_S: f64 = 0.022;
 /// Pages of the application slot.

@@ -4,7 +4,9 @@
 
 use tessera_protocol::image::{ImageError, ImageHeader, parse_image};
 
-use crate::sim::boot::{APP_IMAGE_ADDRESS, APP_IMAGE_MAX};
+use tessera_protocol::image::{
+    TESSERA_G431_IMAGE_ADDRESS as APP_IMAGE_ADDRESS, TESSERA_G431_IMAGE_MAX as APP_IMAGE_MAX,
+};
 
 /// Parses `image` and checks it against the application slot of the nodes: header and body
 /// CRCs, body length, size (header included) against the slot, and link address against the
@@ -24,12 +26,13 @@ mod tests {
     use tessera_protocol::FirmwareVersion;
 
     const V: FirmwareVersion = FirmwareVersion::new(2, 0, 0);
+    const HW: u16 = tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 
     #[test]
     fn an_image_that_fills_the_slot_passes_one_byte_more_does_not() {
-        let fits = pack_image(&synthetic_body(APP_IMAGE_MAX as usize - 64, 1), 0x0431, V);
+        let fits = pack_image(&synthetic_body(APP_IMAGE_MAX as usize - 64, 1), HW, V);
         assert_eq!(check_image(&fits).unwrap().version, V);
-        let over = pack_image(&synthetic_body(APP_IMAGE_MAX as usize - 63, 1), 0x0431, V);
+        let over = pack_image(&synthetic_body(APP_IMAGE_MAX as usize - 63, 1), HW, V);
         assert_eq!(
             check_image(&over),
             Err(ImageError::TooLarge {
@@ -42,14 +45,15 @@ mod tests {
     #[test]
     fn an_image_linked_elsewhere_or_corrupt_is_refused() {
         let body = synthetic_body(1000, 2);
-        let h = ImageHeader::for_body(&body, 0x0431, V, 0x0800_4000);
+        // Linked at the start of flash, not at the slot's address.
+        let h = ImageHeader::for_body(&body, HW, V, 0x0800_4000);
         let mut img = h.to_bytes().to_vec();
         img.extend_from_slice(&body);
         assert!(matches!(
             check_image(&img),
             Err(ImageError::WrongLinkAddress { .. })
         ));
-        let mut bad = pack_image(&body, 0x0431, V);
+        let mut bad = pack_image(&body, HW, V);
         bad[100] ^= 1;
         assert!(matches!(check_image(&bad), Err(ImageError::BodyCrc { .. })));
     }
