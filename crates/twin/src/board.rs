@@ -7,7 +7,6 @@ use rand_chacha::ChaCha8Rng;
 use tessera_firmware::hw::{BridgeMode, ResetCause, TickRate};
 use tessera_protocol::NodeId;
 
-use crate::can::ErrorCounters;
 use crate::error::TwinError;
 use crate::manufacturing::AxisSpread;
 use crate::mcu::{Mcu, RunState, TICK_US};
@@ -79,8 +78,6 @@ pub struct Board {
     pub board: u8,
     /// The MCUs, positioner index order.
     pub mcus: Vec<Mcu>,
-    /// CAN error counters of each MCU's controller.
-    pub can_errors: Vec<ErrorCounters>,
     /// The shared transceiver works.
     pub transceiver_ok: bool,
     /// Supply.
@@ -164,7 +161,6 @@ impl Board {
             tx_pending: true,
             module,
             board,
-            can_errors: vec![ErrorCounters::default(); POSITIONERS],
             mcus,
             transceiver_ok: true,
             supply: Supply::new(config.supply),

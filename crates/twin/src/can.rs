@@ -21,90 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use tessera_protocol::timing::{INTERFRAME_BITS, frame_bits};
 use tessera_protocol::{Direction, Frame, Id};
 
-/// Error-confinement state of one node (ISO 11898-1, 12.1.4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum ErrorState {
-    /// TEC and REC below 128.
-    #[default]
-    Active,
-    /// TEC or REC at least 128: sends passive error flags, waits 8 extra bits after sending.
-    Passive,
-    /// TEC above 255: disconnected until recovery.
-    BusOff,
-}
-
-/// Transmit and receive error counters of one node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ErrorCounters {
-    /// Transmit error counter.
-    pub tec: u16,
-    /// Receive error counter.
-    pub rec: u16,
-    /// State.
-    pub state: ErrorState,
-    /// When the node went bus-off, ns (recovery needs 128 x 11 recessive bits after it).
-    pub bus_off_at_ns: u64,
-    /// Times this node went bus-off.
-    pub bus_off_count: u32,
-}
-
-/// Bits of bus idle a bus-off node must see before it rejoins (ISO 11898-1: 128 x 11).
-pub const BUS_OFF_RECOVERY_BITS: u64 = 128 * 11;
-
-impl ErrorCounters {
-    fn update_state(&mut self, now_ns: u64) {
-        if self.tec > 255 {
-            if self.state != ErrorState::BusOff {
-                self.bus_off_count += 1;
-                self.bus_off_at_ns = now_ns;
-            }
-            self.state = ErrorState::BusOff;
-        } else if self.tec >= 128 || self.rec >= 128 {
-            self.state = ErrorState::Passive;
-        } else {
-            self.state = ErrorState::Active;
-        }
-    }
-
-    /// A transmit error (bit, ACK or form error seen by the transmitter): TEC += 8.
-    pub fn on_tx_error(&mut self, now_ns: u64) {
-        self.tec = self.tec.saturating_add(8);
-        self.update_state(now_ns);
-    }
-
-    /// A successful transmission: TEC -= 1.
-    pub fn on_tx_ok(&mut self, now_ns: u64) {
-        self.tec = self.tec.saturating_sub(1);
-        self.update_state(now_ns);
-    }
-
-    /// A receive error: REC += 1.
-    pub fn on_rx_error(&mut self, now_ns: u64) {
-        self.rec = self.rec.saturating_add(1).min(255);
-        self.update_state(now_ns);
-    }
-
-    /// A successful reception: REC -= 1.
-    pub fn on_rx_ok(&mut self, now_ns: u64) {
-        self.rec = self.rec.saturating_sub(1);
-        self.update_state(now_ns);
-    }
-
-    /// May the node transmit at `now_ns` (recovering from bus-off if the time has come)?
-    pub fn may_transmit(&mut self, now_ns: u64, bit_ns: u64) -> bool {
-        if self.state == ErrorState::BusOff {
-            if now_ns >= self.bus_off_at_ns + BUS_OFF_RECOVERY_BITS * bit_ns {
-                *self = Self {
-                    bus_off_count: self.bus_off_count,
-                    ..Self::default()
-                };
-                return true;
-            }
-            return false;
-        }
-        true
-    }
-}
+pub use crate::confinement::{BUS_OFF_RECOVERY_BITS, ErrorCounters, ErrorState, RecessiveRuns};
 
 /// Faults to inject on a segment.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -159,6 +76,23 @@ pub struct BusStats {
     pub rx_overflows: u64,
     /// Bus-off events (all nodes).
     pub bus_off_events: u64,
+    /// Times a node became error-passive (all nodes).
+    pub passive_events: u64,
+    /// Frames that several nodes transmitted at once, identical bit for bit (one frame on the
+    /// wire: UID-search answers).
+    pub merged_frames: u64,
+    /// Transmitters beyond the first in merged frames (frames the merging saved).
+    pub merged_transmitters: u64,
+    /// Same identifier, different data from several nodes: a bit error after arbitration.
+    pub data_collisions: u64,
+    /// Nodes error-passive when the statistics were taken.
+    pub nodes_passive: u64,
+    /// Nodes bus-off when the statistics were taken.
+    pub nodes_bus_off: u64,
+    /// Largest transmit error counter any node reached.
+    pub max_tec: u16,
+    /// Largest receive error counter any node reached.
+    pub max_rec: u16,
     /// Largest delay from queueing to end of transmission, ns.
     pub max_latency_ns: u64,
 }
@@ -190,6 +124,14 @@ impl BusStats {
         self.tx_queue_full += o.tx_queue_full;
         self.rx_overflows += o.rx_overflows;
         self.bus_off_events += o.bus_off_events;
+        self.passive_events += o.passive_events;
+        self.merged_frames += o.merged_frames;
+        self.merged_transmitters += o.merged_transmitters;
+        self.data_collisions += o.data_collisions;
+        self.nodes_passive += o.nodes_passive;
+        self.nodes_bus_off += o.nodes_bus_off;
+        self.max_tec = self.max_tec.max(o.max_tec);
+        self.max_rec = self.max_rec.max(o.max_rec);
         self.max_latency_ns = self.max_latency_ns.max(o.max_latency_ns);
     }
 }
@@ -221,7 +163,21 @@ impl core::fmt::Display for BusStats {
             "losses          {} host drops, {} tx queue full, {} rx overflows",
             self.host_drops, self.tx_queue_full, self.rx_overflows
         )?;
-        writeln!(f, "bus-off events  {}", self.bus_off_events)?;
+        writeln!(
+            f,
+            "merged frames   {} ({} transmitters folded in), {} data collisions",
+            self.merged_frames, self.merged_transmitters, self.data_collisions
+        )?;
+        writeln!(
+            f,
+            "confinement     {} error-passive and {} bus-off events; now {} nodes passive, {} bus-off; max TEC {}, max REC {}",
+            self.passive_events,
+            self.bus_off_events,
+            self.nodes_passive,
+            self.nodes_bus_off,
+            self.max_tec,
+            self.max_rec
+        )?;
         write!(
             f,
             "max latency     {:.1} us",
@@ -261,6 +217,8 @@ pub struct CanBus {
     pub faults: FaultInjection,
     /// Statistics.
     pub stats: BusStats,
+    /// Occurrences of 11 recessive bits (what bus-off nodes count to rejoin).
+    pub runs: RecessiveRuns,
     rng: ChaCha8Rng,
 }
 
@@ -272,6 +230,7 @@ impl CanBus {
             free_at_ns: 0,
             faults: FaultInjection::default(),
             stats: BusStats::default(),
+            runs: RecessiveRuns::default(),
             rng: ChaCha8Rng::seed_from_u64(seed),
         }
     }
@@ -310,17 +269,10 @@ impl CanBus {
             } else {
                 wire_bits - 9
             };
-            let end_ns = start_ns + (at_bit + 6 + 6 + 8 + u64::from(INTERFRAME_BITS)) * bit;
-            self.stats.busy_ns += end_ns - start_ns;
-            self.stats.error_frames += 1;
             if !corrupt {
                 self.stats.ack_errors += 1;
             }
-            self.free_at_ns = end_ns;
-            return Attempt::Failed {
-                end_ns,
-                ack_error: !corrupt,
-            };
+            return self.error_frame(start_ns, at_bit, !corrupt);
         }
         let eof_ns = start_ns + wire_bits * bit;
         let end_ns = eof_ns + u64::from(INTERFRAME_BITS) * bit;
@@ -339,7 +291,30 @@ impl CanBus {
             Err(_) => self.stats.delivered.other += 1,
         }
         self.free_at_ns = end_ns;
+        self.runs.frame(start_ns, end_ns, bit);
         Attempt::Delivered { eof_ns, end_ns }
+    }
+
+    /// Several nodes sent the same identifier with different control or data bits from
+    /// `start_ns`: the first transmitter sending recessive where another sends dominant sees a
+    /// bit error and, error-active, destroys the frame with an error flag. `frames` are the
+    /// competing frames (at least two different).
+    pub fn data_collision(&mut self, frames: &[Frame], start_ns: u64) -> Attempt {
+        self.stats.data_collisions += 1;
+        self.error_frame(start_ns, first_differing_bit(frames), false)
+    }
+
+    /// An error detected at wire bit `at_bit` of an attempt that started at `start_ns`: the
+    /// error flag (6), its echo by the nodes that see it later (up to 6), the delimiter (8) and
+    /// the intermission (3).
+    fn error_frame(&mut self, start_ns: u64, at_bit: u64, ack_error: bool) -> Attempt {
+        let bit = self.bit_ns();
+        let end_ns = start_ns + (at_bit + 6 + 6 + 8 + u64::from(INTERFRAME_BITS)) * bit;
+        self.stats.busy_ns += end_ns - start_ns;
+        self.stats.error_frames += 1;
+        self.free_at_ns = end_ns;
+        self.runs.frame(start_ns, end_ns, bit);
+        Attempt::Failed { end_ns, ack_error }
     }
 
     /// Whether the host interface loses this delivered frame (injected).
@@ -351,6 +326,48 @@ impl CanBus {
         }
         lost
     }
+}
+
+/// Bits before the data field of an extended frame: SOF, 11 + 18 identifier bits, SRR, IDE,
+/// RTR, r1, r0 and the 4-bit DLC.
+const BITS_BEFORE_DATA: u64 = 1 + 11 + 1 + 1 + 18 + 1 + 2 + 4;
+/// Bits before the DLC.
+const BITS_BEFORE_DLC: u64 = BITS_BEFORE_DATA - 4;
+
+/// The unstuffed bit at which frames with one identifier first differ (in the DLC or the data,
+/// MSB first): where the node sending recessive sees its bit error. Stuff bits before it are
+/// the same in every frame (the bits before it are), so the twin counts from the unstuffed
+/// position (ASSUMPTION: the error comes up to ~1 bit in 5 earlier than on the wire).
+pub fn first_differing_bit(frames: &[Frame]) -> u64 {
+    let Some(first) = frames.first() else {
+        return BITS_BEFORE_DATA;
+    };
+    let mut at = u64::MAX;
+    for f in &frames[1..] {
+        let bit = if f.len() != first.len() {
+            let d = (f.len() ^ first.len()) as u8;
+            BITS_BEFORE_DLC + u64::from(d.leading_zeros().saturating_sub(4))
+        } else {
+            match f.data().iter().zip(first.data()).position(|(a, b)| a != b) {
+                Some(k) => {
+                    let d = f.data()[k] ^ first.data()[k];
+                    BITS_BEFORE_DATA + 8 * k as u64 + u64::from(d.leading_zeros())
+                }
+                None => continue,
+            }
+        };
+        at = at.min(bit);
+    }
+    if at == u64::MAX { BITS_BEFORE_DATA } else { at }
+}
+
+/// Which of the frames with one identifier survives a data collision: the one whose first
+/// differing bit is dominant (0), i.e. the smallest DLC then the smallest data, MSB first.
+pub fn dominant_frame(frames: &[Frame]) -> Option<Frame> {
+    frames
+        .iter()
+        .min_by(|a, b| (a.len(), a.data()).cmp(&(b.len(), b.data())))
+        .copied()
 }
 
 /// A frame waiting in a node's transmit buffer.
@@ -416,25 +433,6 @@ mod tests {
         ];
         assert_eq!(highest_priority(&p), Some(1));
         assert_eq!(highest_priority(&[]), None);
-    }
-
-    #[test]
-    fn errors_escalate_to_bus_off_and_recover() {
-        let mut c = ErrorCounters::default();
-        for _ in 0..16 {
-            c.on_tx_error(0);
-        }
-        assert_eq!(c.state, ErrorState::Passive);
-        for _ in 0..16 {
-            c.on_tx_error(5_000);
-        }
-        assert_eq!(c.state, ErrorState::BusOff);
-        assert_eq!(c.bus_off_count, 1);
-        assert!(!c.may_transmit(5_000 + 1_000 * BUS_OFF_RECOVERY_BITS - 1, 1000));
-        assert!(c.may_transmit(5_000 + 1_000 * BUS_OFF_RECOVERY_BITS, 1000));
-        assert_eq!(c.state, ErrorState::Active);
-        assert_eq!(c.tec, 0);
-        assert_eq!(c.bus_off_count, 1);
     }
 
     #[test]

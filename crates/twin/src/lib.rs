@@ -29,6 +29,7 @@ pub mod axis;
 pub mod bench;
 pub mod board;
 pub mod can;
+pub mod confinement;
 pub mod electrical;
 pub mod error;
 pub mod flash;

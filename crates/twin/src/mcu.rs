@@ -23,7 +23,7 @@ use tessera_firmware::units::ANGLE_UNITS_PER_DEG;
 use tessera_protocol::{Frame, NodeId};
 
 use crate::axis::{AxisModel, JointLoad, TickOutput};
-use crate::can::Pending;
+use crate::can::{ErrorCounters, Pending};
 use crate::electrical::BridgeDrive;
 use crate::flash::McuFlash;
 use crate::params::AxisParams;
@@ -298,6 +298,8 @@ pub struct Mcu {
     pub stats: McuStats,
     /// The program running.
     pub program: Program,
+    /// Fault-confinement counters of the MCU's FDCAN controller (reset with the MCU).
+    pub can: ErrorCounters,
     rx: Vec<Frame>,
     pending_id: Option<NodeId>,
     factory: Config,
@@ -373,6 +375,7 @@ impl Mcu {
             run: RunState::Off,
             stats: McuStats::default(),
             program: Program::Application,
+            can: ErrorCounters::default(),
             rx: Vec::with_capacity(RX_DEPTH),
             pending_id: None,
             factory: cfg,
@@ -434,6 +437,7 @@ impl Mcu {
         self.hw.flash.power_restored(now_us);
         self.hw.flash.set_writable(BOOTLOADER_WRITABLE);
         self.rx.clear();
+        self.can = self.can.fresh();
         self.run = RunState::Running;
         if cause == ResetCause::Watchdog {
             self.stats.watchdog_resets += 1;

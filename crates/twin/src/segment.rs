@@ -17,7 +17,10 @@ use tessera_protocol::timing::frame_bits;
 use tessera_protocol::{Address, Direction, Frame, Id};
 
 use crate::board::Board;
-use crate::can::{Attempt, BusStats, CanBus, ErrorCounters, ErrorState, Pending, highest_priority};
+use crate::can::{
+    Attempt, BusStats, CanBus, ErrorCounters, ErrorState, Pending, dominant_frame,
+    first_differing_bit, highest_priority,
+};
 use crate::error::TwinError;
 use crate::mcu::{Mcu, RunState, TICK_US};
 
@@ -37,6 +40,15 @@ pub struct Received {
 enum Who {
     Host,
     Mcu { board: usize, pos: usize },
+}
+
+/// A node ready to transmit its highest-priority frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Candidate {
+    who: Who,
+    pending: Pending,
+    /// The earliest instant it may start (bus idle, queued, not suspended or bus-off).
+    ready_ns: u64,
 }
 
 /// One segment.
@@ -129,10 +141,28 @@ impl Segment {
         Ok(())
     }
 
-    /// Statistics, with the nodes' queue and FIFO losses folded in.
+    /// Statistics, with the nodes' queue and FIFO losses and their fault-confinement
+    /// counters folded in.
     pub fn stats(&self) -> BusStats {
         let mut s = self.bus.stats;
         s.elapsed_ns = self.now_ns;
+        let mut confinement = |c: &ErrorCounters| {
+            s.bus_off_events += u64::from(c.bus_off_count);
+            s.passive_events += u64::from(c.passive_count);
+            s.max_tec = s.max_tec.max(c.max_tec);
+            s.max_rec = s.max_rec.max(c.max_rec);
+            if c.bus_off_at(self.now_ns, &self.bus.runs, self.bus.bit_ns()) {
+                s.nodes_bus_off += 1;
+            } else if c.state == ErrorState::Passive {
+                s.nodes_passive += 1;
+            }
+        };
+        confinement(&self.host_errors);
+        for b in &self.boards {
+            for m in &b.mcus {
+                confinement(&m.can);
+            }
+        }
         for b in &self.boards {
             for m in &b.mcus {
                 s.tx_queue_full += m.hw.tx_full;
@@ -201,16 +231,22 @@ impl Segment {
         }
     }
 
-    /// The earliest pending frame's time and the candidates at the start instant.
-    fn candidates(&mut self, free_at: u64) -> Option<(u64, Vec<(Who, Pending)>)> {
+    /// The earliest instant a pending frame can start, and the nodes ready to send then. A
+    /// node is ready from the later of the bus going idle, its frame being queued and the end
+    /// of its suspension or bus-off recovery; bus-off nodes rejoin here when that is due.
+    fn candidates(&mut self, free_at: u64) -> Option<(u64, Vec<Candidate>)> {
         let bit = self.bus.bit_ns();
-        let mut all: Vec<(Who, Pending)> = Vec::new();
-        if let Some(p) = self.host_tx.front()
-            && self
-                .host_errors
-                .may_transmit(free_at.max(p.queued_at_ns), bit)
-        {
-            all.push((Who::Host, *p));
+        let runs = self.bus.runs;
+        let mut all: Vec<Candidate> = Vec::new();
+        if let Some(p) = self.host_tx.front() {
+            let ready_ns = free_at
+                .max(p.queued_at_ns)
+                .max(self.host_errors.ready_at(&runs, bit));
+            all.push(Candidate {
+                who: Who::Host,
+                pending: *p,
+                ready_ns,
+            });
         }
         for (bi, b) in self.boards.iter_mut().enumerate() {
             if !b.transceiver_ok || (self.tx_notes_valid && !b.may_have_tx()) {
@@ -224,17 +260,30 @@ impl Segment {
                     continue;
                 };
                 let p = m.hw.tx[k];
-                if b.can_errors[pi].may_transmit(free_at.max(p.queued_at_ns), bit) {
-                    all.push((Who::Mcu { board: bi, pos: pi }, p));
-                }
+                let ready_ns = free_at.max(p.queued_at_ns).max(m.can.ready_at(&runs, bit));
+                all.push(Candidate {
+                    who: Who::Mcu { board: bi, pos: pi },
+                    pending: p,
+                    ready_ns,
+                });
             }
         }
-        let start = all.iter().map(|(_, p)| p.queued_at_ns).min()?.max(free_at);
-        all.retain(|(_, p)| p.queued_at_ns <= start);
+        let start = all.iter().map(|c| c.ready_ns).min()?;
+        all.retain(|c| c.ready_ns <= start);
+        for c in &all {
+            self.counters(c.who).recover(start, &runs, bit);
+        }
         Some((start, all))
     }
 
     /// Runs the bus and the sync line from now until `until_ns`.
+    ///
+    /// Arbitration leaves the nodes sending the lowest identifier. If they all send the same
+    /// frame bit for bit, it is one frame on the wire, sent by all of them at once (ISO
+    /// 11898-1: nothing distinguishes the transmitters; each sees its own frame acknowledged):
+    /// this is what lets every unassigned node answer a UID-search probe together. If their
+    /// control or data bits differ, the one sending a recessive bit under a dominant one sees
+    /// a bit error ([`CanBus::data_collision`]).
     pub fn run_bus(&mut self, until_ns: u64) {
         loop {
             let free_at = self.bus.free_at_ns.max(self.now_ns);
@@ -245,44 +294,148 @@ impl Segment {
                 break;
             }
             self.apply_syncs(start);
-            let Some((who, pending)) = cands.iter().min_by_key(|(_, p)| p.frame.id()).copied()
-            else {
+            let Some(id) = cands.iter().map(|c| c.pending.frame.id()).min() else {
                 break;
             };
             if cands.len() > 1 {
                 self.bus.stats.contended_arbitrations += 1;
             }
-            let acked = match who {
-                Who::Host => self
-                    .boards
-                    .iter()
-                    .any(|b| b.transceiver_ok && b.mcus.iter().any(|m| m.run != RunState::Off)),
-                Who::Mcu { .. } => true,
-            };
-            match self
-                .bus
-                .attempt(&pending.frame, start, acked, pending.queued_at_ns)
-            {
-                Attempt::Delivered { eof_ns, end_ns } => {
-                    self.remove_sent(who, &pending);
-                    self.counters(who).on_tx_ok(end_ns);
-                    self.deliver(who, &pending.frame, eof_ns);
-                    self.now_ns = self.now_ns.max(end_ns.min(until_ns));
-                }
-                Attempt::Failed { end_ns, .. } => {
-                    self.bus.stats.retransmissions += 1;
-                    let c = self.counters(who);
-                    let was_off = c.state == ErrorState::BusOff;
-                    c.on_tx_error(end_ns);
-                    if !was_off && c.state == ErrorState::BusOff {
-                        self.bus.stats.bus_off_events += 1;
-                    }
-                    self.now_ns = self.now_ns.max(end_ns.min(until_ns));
-                }
-            }
+            let group: Vec<Candidate> = cands
+                .into_iter()
+                .filter(|c| c.pending.frame.id() == id)
+                .collect();
+            let end_ns = self.transmit_group(&group, start);
+            self.now_ns = self.now_ns.max(end_ns.min(until_ns));
         }
         self.apply_syncs(until_ns.saturating_sub(1));
         self.now_ns = self.now_ns.max(until_ns);
+    }
+
+    /// The nodes of `group` (one identifier) transmit from `start`; returns when the bus is
+    /// free again.
+    fn transmit_group(&mut self, group: &[Candidate], start: u64) -> u64 {
+        let frames: Vec<Frame> = group.iter().map(|c| c.pending.frame).collect();
+        let Some(dominant) = dominant_frame(&frames) else {
+            return start;
+        };
+        if frames.iter().all(|f| *f == dominant) {
+            return self.transmit_together(group, start);
+        }
+        let (winners, losers): (Vec<Candidate>, Vec<Candidate>) = group
+            .iter()
+            .copied()
+            .partition(|c| c.pending.frame == dominant);
+        let active_loser = losers
+            .iter()
+            .any(|c| self.counters(c.who).state == ErrorState::Active);
+        if active_loser {
+            // An active error flag destroys the frame for everyone; every transmitter sees it.
+            let Attempt::Failed { end_ns, .. } = self.bus.data_collision(&frames, start) else {
+                return start;
+            };
+            self.bus.stats.retransmissions += 1;
+            self.transmitters_failed(group, end_ns, false);
+            self.receivers_saw_error(group, start, end_ns);
+            return end_ns;
+        }
+        // Error-passive losers send recessive error flags: the dominant frame goes on; they
+        // keep theirs for a later attempt.
+        let seen_ns = start + first_differing_bit(&frames) * self.bus.bit_ns();
+        self.bus.stats.data_collisions += 1;
+        self.transmitters_failed(&losers, seen_ns, false);
+        self.transmit_together(&winners, start)
+    }
+
+    /// The nodes of `group` send one identical frame from `start`.
+    fn transmit_together(&mut self, group: &[Candidate], start: u64) -> u64 {
+        let Some(first) = group.first() else {
+            return start;
+        };
+        let frame = first.pending.frame;
+        let queued = group
+            .iter()
+            .map(|c| c.pending.queued_at_ns)
+            .min()
+            .unwrap_or(start);
+        let acked = self.has_receiver(group, start);
+        match self.bus.attempt(&frame, start, acked, queued) {
+            Attempt::Delivered { eof_ns, end_ns } => {
+                if group.len() > 1 {
+                    self.bus.stats.merged_frames += 1;
+                    self.bus.stats.merged_transmitters += group.len() as u64 - 1;
+                }
+                let runs = self.bus.runs.at(end_ns, self.bus.bit_ns());
+                let bit = self.bus.bit_ns();
+                for c in group {
+                    self.remove_sent(c.who, &c.pending);
+                    let k = self.counters(c.who);
+                    k.on_tx_ok(end_ns, runs);
+                    k.after_transmission(end_ns, bit);
+                }
+                self.deliver(group, start, &frame, eof_ns);
+                end_ns
+            }
+            Attempt::Failed { end_ns, ack_error } => {
+                self.bus.stats.retransmissions += 1;
+                self.transmitters_failed(group, end_ns, ack_error);
+                if !ack_error {
+                    self.receivers_saw_error(group, start, end_ns);
+                }
+                end_ns
+            }
+        }
+    }
+
+    fn transmitters_failed(&mut self, group: &[Candidate], end_ns: u64, ack_error: bool) {
+        let bit = self.bus.bit_ns();
+        let runs = self.bus.runs.at(end_ns, bit);
+        for c in group {
+            let k = self.counters(c.who);
+            k.on_tx_error(end_ns, ack_error, runs);
+            k.after_transmission(end_ns, bit);
+        }
+    }
+
+    /// Whether a node other than the transmitters is on the bus at `start` to acknowledge.
+    fn has_receiver(&mut self, group: &[Candidate], start: u64) -> bool {
+        let bit = self.bus.bit_ns();
+        let runs = self.bus.runs;
+        let sending = |w: Who| group.iter().any(|c| c.who == w);
+        if !sending(Who::Host) && self.host_errors.recover(start, &runs, bit) {
+            return true;
+        }
+        self.boards.iter_mut().enumerate().any(|(bi, b)| {
+            b.transceiver_ok
+                && b.mcus.iter_mut().enumerate().any(|(pi, m)| {
+                    m.run != RunState::Off
+                        && !sending(Who::Mcu { board: bi, pos: pi })
+                        && m.can.recover(start, &runs, bit)
+                })
+        })
+    }
+
+    /// Every receiving node (powered, on the bus, not a transmitter) counted a receive error.
+    fn receivers_saw_error(&mut self, group: &[Candidate], start: u64, end_ns: u64) {
+        let bit = self.bus.bit_ns();
+        let runs = self.bus.runs;
+        let n = runs.at(end_ns, bit);
+        let sending = |w: Who| group.iter().any(|c| c.who == w);
+        if !sending(Who::Host) && self.host_errors.recover(start, &runs, bit) {
+            self.host_errors.on_rx_error(end_ns, n);
+        }
+        for (bi, b) in self.boards.iter_mut().enumerate() {
+            if !b.transceiver_ok {
+                continue;
+            }
+            for (pi, m) in b.mcus.iter_mut().enumerate() {
+                if m.run != RunState::Off
+                    && !sending(Who::Mcu { board: bi, pos: pi })
+                    && m.can.recover(start, &runs, bit)
+                {
+                    m.can.on_rx_error(end_ns, n);
+                }
+            }
+        }
     }
 
     fn counters(&mut self, who: Who) -> &mut ErrorCounters {
@@ -290,8 +443,7 @@ impl Segment {
             Who::Host => &mut self.host_errors,
             Who::Mcu { board, pos } => {
                 // Indices come from `candidates`, which only yields existing ones.
-                let b = &mut self.boards[board];
-                &mut b.can_errors[pos]
+                &mut self.boards[board].mcus[pos].can
             }
         }
     }
@@ -314,19 +466,29 @@ impl Segment {
         }
     }
 
-    fn deliver(&mut self, from: Who, frame: &Frame, eof_ns: u64) {
-        if from != Who::Host && !self.bus.host_drops() {
-            self.received.push(Received {
-                at_ns: eof_ns,
-                frame: *frame,
-            });
+    /// A frame sent by `group` from `start` ended without error at `eof_ns`: every other node
+    /// on the bus received it (its REC counts the success); the host interface keeps it, the
+    /// MCUs whose acceptance filter passes it hand it to their firmware.
+    fn deliver(&mut self, group: &[Candidate], start: u64, frame: &Frame, eof_ns: u64) {
+        let bit = self.bus.bit_ns();
+        let runs = self.bus.runs;
+        let n = runs.at(eof_ns, bit);
+        let sending = |w: Who| group.iter().any(|c| c.who == w);
+        if !sending(Who::Host) && self.host_errors.recover(start, &runs, bit) {
+            self.host_errors.on_rx_ok(eof_ns, n);
+            if !self.bus.host_drops() {
+                self.received.push(Received {
+                    at_ns: eof_ns,
+                    frame: *frame,
+                });
+            }
         }
         // The application's acceptance filter passes requests for its address; a bootloader
         // also takes the bulk image frames (and filters its requests itself).
         let addr = match Id::from_raw(frame.id()) {
-            Ok(Id::Routed(h)) if h.direction == Direction::ToNode => Some(h.address),
-            Ok(Id::Bulk(_)) => None,
-            _ => return,
+            Ok(Id::Routed(h)) if h.direction == Direction::ToNode => Some(Some(h.address)),
+            Ok(Id::Bulk(_)) => Some(None),
+            _ => None,
         };
         let t_us = eof_ns / 1000;
         for (bi, b) in self.boards.iter_mut().enumerate() {
@@ -335,9 +497,16 @@ impl Segment {
             }
             let mut queued = false;
             for (pi, m) in b.mcus.iter_mut().enumerate() {
-                if from == (Who::Mcu { board: bi, pos: pi }) {
+                if m.run == RunState::Off
+                    || sending(Who::Mcu { board: bi, pos: pi })
+                    || !m.can.recover(start, &runs, bit)
+                {
                     continue;
                 }
+                m.can.on_rx_ok(eof_ns, n);
+                let Some(addr) = addr else {
+                    continue;
+                };
                 let in_boot = matches!(m.program, crate::mcu::Program::Bootloader(_));
                 let wanted = match addr {
                     Some(a) => in_boot || accepts(m, a),
