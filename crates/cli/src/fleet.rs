@@ -292,7 +292,9 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             JointAngles::new(alpha_deg, beta_deg),
         )?;
     }
-    let (_sim, mut fp) = a.bus.open(commission)?;
+    // `discover` is first light itself: the twin's nodes are left unassigned for it.
+    let first_light = !matches!(a.cmd, FleetCmd::Discover { .. });
+    let (_sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
     let failed = match a.cmd {
         FleetCmd::Status { all } => {
             let st = fp.status();

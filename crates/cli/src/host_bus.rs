@@ -82,9 +82,15 @@ pub(crate) struct BusArgs {
     /// Simulation (`sim` only): fraction of frames one receiver misses (FIFO overrun).
     #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     pub(crate) rx_drop_rate: f64,
-    /// Simulation: nodes start unassigned and without datum (first boot).
+    /// Simulation: nodes start unassigned and without datum, and stay so (first boot: run
+    /// `tessera fleet discover` yourself). Without it the twin's nodes still boot unassigned,
+    /// but discovery and node-id assignment run first, as at first light.
     #[arg(long)]
     pub(crate) first_boot: bool,
+    /// Twin: boot the nodes with their ids already in the firmware, skipping first-light
+    /// discovery (faster; the bus then never carries a UID search).
+    #[arg(long, conflicts_with = "first_boot")]
+    pub(crate) preassigned_ids: bool,
     /// Simulation: centre position tolerance, um (1 sigma per axis).
     #[arg(long, default_value_t = 20.0, value_parser = args::tolerance)]
     pub(crate) centre_tolerance_um: f64,
@@ -151,31 +157,40 @@ impl BusArgs {
 
     /// The twin configuration these options describe.
     pub(crate) fn twin_config(&self) -> TwinConfig {
-        let board = tessera_twin::BoardConfig {
-            preassign_ids: !self.first_boot,
-            ..Default::default()
-        };
         TwinConfig {
             calibration: self.calibration(),
             hs0_uncertainty_elec_deg: self.alpha_hs0_elec_deg,
             backlash_deg: self.backlash_deg,
             world: self.world,
             seed: self.seed,
-            board: Some(board),
+            board: None,
+            preassigned_ids: self.preassigned_ids,
         }
     }
 
-    /// Opens the buses. On the twin, `commission` writes the backlash compensation and runs
-    /// the sequenced datum of every robot (its robots boot without one), unless `--first-boot`.
+    /// Opens the buses. On the twin, first light runs (UID discovery and node-id assignment)
+    /// unless `--preassigned-ids` or `--first-boot`, then `commission` writes the backlash
+    /// compensation and runs the sequenced datum of every robot (its robots boot without one),
+    /// unless `--first-boot`.
     pub(crate) fn open(&self, commission: bool) -> Result<(Simulated, FocalPlane)> {
+        self.open_prepared(!self.first_boot, commission)
+    }
+
+    /// As [`Self::open`], with first light run only if `discover` (`tessera fleet discover`
+    /// runs it itself).
+    pub(crate) fn open_prepared(
+        &self,
+        discover: bool,
+        commission: bool,
+    ) -> Result<(Simulated, FocalPlane)> {
         if self.bus == "twin" {
-            return self.open_twin(commission);
+            return self.open_twin(discover && !self.first_boot, commission);
         }
         let (sim, fp) = self.open_bus()?;
         Ok((sim.map_or(Simulated::None, Simulated::Sim), fp))
     }
 
-    fn open_twin(&self, commission: bool) -> Result<(Simulated, FocalPlane)> {
+    fn open_twin(&self, discover: bool, commission: bool) -> Result<(Simulated, FocalPlane)> {
         if self.rx_drop_rate > 0.0 {
             bail!(
                 "--rx-drop-rate is a fault of the protocol-level simulation (--bus sim); the twin's \
@@ -197,6 +212,9 @@ impl BusArgs {
             .collect();
         let transports = self.recorded(transports)?;
         let mut fp = FocalPlane::new(layout, transports, EngineConfig::default());
+        if discover && !twin.preassigned_ids {
+            first_light(&twin, &mut fp)?;
+        }
         if commission && !self.first_boot {
             let comp = self
                 .backlash_comp_deg
@@ -286,4 +304,31 @@ impl BusArgs {
         let fp = FocalPlane::new(layout, transports, EngineConfig::default());
         Ok((sim, fp))
     }
+}
+
+/// First light on the twin: discovery and node-id assignment on every segment, reported.
+fn first_light(twin: &TwinFocalPlane, fp: &mut FocalPlane) -> Result<()> {
+    let wall = std::time::Instant::now();
+    let fl = twin
+        .first_light(fp)
+        .context("first light (UID discovery and node-id assignment)")?;
+    let robots = fp.layout.robots.len();
+    println!(
+        "first light: {} of {robots} nodes discovered by UID and given their ids from the          board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
+        fl.assigned(),
+        fl.probes(),
+        fl.elapsed_s(),
+        wall.elapsed().as_secs_f64()
+    );
+    let problems = fl.problems();
+    for p in problems.iter().take(20) {
+        println!("  problem: {p}");
+    }
+    if fl.assigned() < robots {
+        println!(
+            "  {} robots did not take an id: they will not answer",
+            robots - fl.assigned()
+        );
+    }
+    Ok(())
 }

@@ -8,20 +8,39 @@
 //! and hands out one [`TwinTransport`] per segment. Every MCU runs the unmodified firmware on
 //! the twin's motor, gear, sensing and bus physics, in virtual time.
 //!
-//! What the host may use is the catalogue: [`TwinFocalPlane::nominal_backlash_deg`] is the gear
-//! preset's play, not any robot's. The truth ([`TwinFocalPlane::truth`], the true joints and
-//! fibres) is for reports, plots and tests.
+//! # First light
+//!
+//! The MCUs boot without node ids (their UIDs are the STM32's wafer, lot and die coordinates,
+//! which say nothing about where a board is mounted), so before anything else the host runs
+//! the UID discovery of [`crate::fleet::discovery`] on every segment and gives each node its id
+//! from the board-test record ([`TwinFocalPlane::board_test_record`]: the commissioning map a
+//! factory writes), exactly as at the telescope: [`TwinFocalPlane::first_light`].
+//! [`TwinConfig::preassigned_ids`] skips it (ids written into the firmware as a finished
+//! discovery leaves them) when a test or an experiment is not about discovery.
+//!
+//! # The truth firewall
+//!
+//! What the host may use is the catalogue ([`TwinFocalPlane::nominal_backlash_deg`] is the gear
+//! preset's play, not any robot's), the board-test record, CAN frames and camera pixels. The
+//! truth (true joints, fibres, parts, calibrations) is reachable only through
+//! [`tessera_twin::Oracle`] ([`TwinFocalPlane::with_oracle`]), for reports, plots, the camera
+//! renderer and tests; `tests/truth_firewall.rs` fails if a control-path module names it.
 //!
 //! The robots boot as delivered: no datum, alpha anywhere, beta folded at 170 deg (the twin's
 //! starting pose). [`crate::fleet::FocalPlane::commission`] then writes the backlash
 //! compensation and runs the sequenced datum, after which the fleet commands and the
 //! reconfiguration loop work as on hardware.
 
-use tessera_geometry::{CalibrationSpread, Layout};
-use tessera_twin::{BoardConfig, Tolerance, World};
+use std::collections::{BTreeSet, HashMap};
+use std::time::Duration;
 
-use crate::engine::EngineConfig;
+use tessera_geometry::{CalibrationSpread, Layout};
+use tessera_protocol::NodeId;
+use tessera_twin::{BoardConfig, Oracle, Tolerance, World};
+
+use crate::engine::{CommandError, EngineConfig};
 use crate::fleet::FocalPlane;
+use crate::fleet::discovery::{DiscoveryReport, discover_segment};
 use crate::transport::Transport;
 use crate::transport::twin::{SharedTwin, TwinTransport, lock};
 
@@ -47,8 +66,13 @@ pub struct TwinConfig {
     /// poses.
     pub seed: u64,
     /// Board physics (motor preset, sensing, supply); `None` = `BoardConfig::default()`. Its
-    /// `spread`, when not none, replaces the world's.
+    /// `spread`, when not none, replaces the world's; its `preassign_ids` is replaced by
+    /// [`Self::preassigned_ids`].
     pub board: Option<BoardConfig>,
+    /// Boot the nodes with their ids already in the firmware, skipping first-light discovery
+    /// (default off: the nodes boot unassigned and [`TwinFocalPlane::focal_plane`] discovers
+    /// them).
+    pub preassigned_ids: bool,
 }
 
 impl Default for TwinConfig {
@@ -60,6 +84,7 @@ impl Default for TwinConfig {
             world: World::Ideal,
             seed: 1,
             board: None,
+            preassigned_ids: false,
         }
     }
 }
@@ -82,18 +107,57 @@ pub enum TwinPlaneError {
     },
 }
 
-/// A booted twin focal plane and the truth behind it.
+/// Probe timeout of first-light discovery: a node answers from its receive handler (~8 us of
+/// CPU, then one ~70 us frame), so 2 ms leaves room for a few retransmissions.
+pub const FIRST_LIGHT_PROBE_TIMEOUT: Duration = Duration::from_millis(2);
+
+/// What first light found on every segment.
+#[derive(Debug, Clone, Default)]
+pub struct FirstLight {
+    /// Discovery of each segment, in segment order.
+    pub segments: Vec<DiscoveryReport>,
+}
+
+impl FirstLight {
+    /// Nodes assigned on all segments.
+    pub fn assigned(&self) -> usize {
+        self.segments.iter().map(|s| s.assigned.len()).sum()
+    }
+
+    /// Probes sent on all segments.
+    pub fn probes(&self) -> u64 {
+        self.segments.iter().map(|s| s.probes).sum()
+    }
+
+    /// Bus time of the slowest segment, s (the segments run in parallel).
+    pub fn elapsed_s(&self) -> f64 {
+        self.segments
+            .iter()
+            .map(|s| s.elapsed_s)
+            .fold(0.0, f64::max)
+    }
+
+    /// Problems met, with their segment.
+    pub fn problems(&self) -> Vec<String> {
+        self.segments
+            .iter()
+            .enumerate()
+            .flat_map(|(i, s)| s.problems.iter().map(move |p| format!("segment {i}: {p}")))
+            .collect()
+    }
+}
+
+/// A booted twin focal plane.
 pub struct TwinFocalPlane {
     /// The twin, shared by the segment transports and the camera.
     pub plane: SharedTwin,
-    /// The layout with the robots' true calibrations (what the twin's physics uses). Truth:
-    /// for reports, plots and tests, never for the host's control path.
-    pub truth: Layout,
     /// Catalogue backlash of the (alpha, beta) gear preset, deg: what a host knows from the
     /// datasheet (the default compensation), not any robot's play.
     pub nominal_backlash_deg: [f64; 2],
     /// The world the twin was built in.
     pub world: World,
+    /// The nodes booted with their ids (no first-light discovery).
+    pub preassigned_ids: bool,
 }
 
 impl TwinFocalPlane {
@@ -108,6 +172,7 @@ impl TwinFocalPlane {
         }
         let mut board = cfg.board.clone().unwrap_or_default();
         board.hs0_uncertainty_deg = cfg.hs0_uncertainty_elec_deg;
+        board.preassign_ids = cfg.preassigned_ids;
         if board.spread.is_none() {
             board.spread = cfg.world.axis_spread();
         }
@@ -134,9 +199,9 @@ impl TwinFocalPlane {
         plane.boot()?;
         Ok(Self {
             plane: std::sync::Arc::new(std::sync::Mutex::new(plane)),
-            truth,
             nominal_backlash_deg,
             world: cfg.world,
+            preassigned_ids: cfg.preassigned_ids,
         })
     }
 
@@ -145,8 +210,21 @@ impl TwinFocalPlane {
         TwinTransport::all(&self.plane)
     }
 
-    /// The host's focal plane on this twin: `layout` is the host's (nominal) model.
+    /// The host's focal plane on this twin: `layout` is the host's (nominal) model. Nodes that
+    /// booted without ids are discovered and assigned first ([`Self::first_light`]); a
+    /// discovery problem leaves those robots unanswering (call `first_light` on a plane from
+    /// [`Self::unassigned_focal_plane`] for its report).
     pub fn focal_plane(&self, layout: Layout, config: EngineConfig) -> FocalPlane {
+        let mut fp = self.unassigned_focal_plane(layout, config);
+        if !self.preassigned_ids {
+            // Errors and problems show as robots that do not answer.
+            let _ = self.first_light(&mut fp);
+        }
+        fp
+    }
+
+    /// The host's focal plane on this twin, without running first light.
+    pub fn unassigned_focal_plane(&self, layout: Layout, config: EngineConfig) -> FocalPlane {
         let t: Vec<Box<dyn Transport>> = self
             .transports()
             .into_iter()
@@ -155,24 +233,35 @@ impl TwinFocalPlane {
         FocalPlane::new(layout, t, config)
     }
 
-    /// True fibre positions now (layout order), mm.
-    pub fn true_fibres(&self) -> Vec<[f64; 2]> {
+    /// The board-test record of every segment: UID -> node id (the commissioning map a factory
+    /// writes when it tests the boards; `tessera_twin::FocalPlane::board_test_record`).
+    pub fn board_test_record(&self) -> Vec<HashMap<[u8; 12], NodeId>> {
         lock(&self.plane)
-            .true_fibre_positions()
-            .iter()
-            .map(|q| [q.x_mm, q.y_mm])
+            .board_test_record()
+            .into_iter()
+            .map(|s| s.into_iter().collect())
             .collect()
     }
 
-    /// True (alpha, beta) gear backlash of every robot (layout order), deg. Truth: for
-    /// reports and tests.
-    pub fn true_backlash_deg(&self) -> Vec<[f64; 2]> {
-        lock(&self.plane).true_backlash_deg()
+    /// First light: UID discovery and node-id assignment on every segment at once, the ids
+    /// from the board-test record, over the segments' CAN buses (transports of `fp`).
+    pub fn first_light(&self, fp: &mut FocalPlane) -> Result<FirstLight, CommandError> {
+        let maps = self.board_test_record();
+        let reports = fp.fleet.each(|e| {
+            let map = maps
+                .get(usize::from(e.segment))
+                .cloned()
+                .unwrap_or_default();
+            discover_segment(e, &map, &BTreeSet::new(), FIRST_LIGHT_PROBE_TIMEOUT)
+        });
+        let segments = reports.into_iter().collect::<Result<Vec<_>, _>>()?;
+        Ok(FirstLight { segments })
     }
 
-    /// True joint angles now (layout order), deg.
-    pub fn true_joints(&self) -> Vec<[f64; 2]> {
-        lock(&self.plane).true_joints()
+    /// Runs `f` on the twin's ground truth: reports, plots and tests only.
+    pub fn with_oracle<R>(&self, f: impl FnOnce(&Oracle<'_>) -> R) -> R {
+        let p = lock(&self.plane);
+        f(&p.oracle())
     }
 
     /// Virtual time of the twin, s.
@@ -196,7 +285,7 @@ impl TwinFocalPlane {
         &self,
         fp: &mut FocalPlane,
     ) -> crate::fleet::PerRobot<crate::engine::Answer> {
-        let joints = self.true_joints();
+        let joints = self.with_oracle(|o| o.joints_deg());
         let reqs: Vec<(usize, tessera_protocol::Request)> = joints
             .iter()
             .enumerate()
@@ -230,7 +319,7 @@ mod tests {
         };
         let tw = TwinFocalPlane::new(&module(), &cfg).unwrap();
         assert_eq!(tw.nominal_backlash_deg, [1.0, 1.0]);
-        let truth = tw.true_backlash_deg();
+        let truth = tw.with_oracle(|o| o.backlash_deg());
         assert_eq!(truth.len(), 63);
         assert!(truth.iter().flatten().all(|b| (0.3..=1.5).contains(b)));
         assert!(truth.iter().flatten().any(|b| (b - 1.0).abs() > 0.2));
@@ -241,13 +330,23 @@ mod tests {
         };
         let tw = TwinFocalPlane::new(&module(), &cfg).unwrap();
         assert_eq!(tw.nominal_backlash_deg, [1.0, 1.0]);
-        assert!(tw.true_backlash_deg().iter().flatten().all(|b| *b == 1.5));
+        assert!(
+            tw.with_oracle(|o| o.backlash_deg())
+                .iter()
+                .flatten()
+                .all(|b| *b == 1.5)
+        );
     }
 
     #[test]
     fn the_ideal_world_is_the_nominal_part() {
         let tw = TwinFocalPlane::new(&module(), &TwinConfig::default()).unwrap();
         assert_eq!(tw.world, World::Ideal);
-        assert!(tw.true_backlash_deg().iter().flatten().all(|b| *b == 1.0));
+        assert!(
+            tw.with_oracle(|o| o.backlash_deg())
+                .iter()
+                .flatten()
+                .all(|b| *b == 1.0)
+        );
     }
 }

@@ -88,7 +88,7 @@ fn a_module_reconfigures_on_the_twin_around_a_dead_robot_and_an_unreachable_targ
     assert_eq!(rep.ok_count(), 63 - 1 - nb.len());
     // Every other robot now knows where it is: firmware and twin agree to the datum's error.
     let pos = fp.positions();
-    let truth = tw.true_joints();
+    let truth = tw.with_oracle(|o| o.joints_deg());
     for r in (0..63).filter(|r| *r != dead && !nb.contains(r)) {
         let j = pos[&r].as_ref().unwrap();
         assert!(
@@ -202,7 +202,7 @@ fn correction_error_um(cfg: &CorrectionConfig) -> Vec<f64> {
         .collect();
     let mut out = Vec::new();
     for k in 1..4 {
-        let before = tw.true_fibres();
+        let before = tw.with_oracle(|o| o.fibre_xy_mm());
         let mut moves = Vec::new();
         let mut want = Vec::new();
         for (r, j) in current.iter().enumerate() {
@@ -224,7 +224,7 @@ fn correction_error_um(cfg: &CorrectionConfig) -> Vec<f64> {
             cfg,
         );
         run(&mut fp, &cp, k as u8);
-        let after = tw.true_fibres();
+        let after = tw.with_oracle(|o| o.fibre_xy_mm());
         let (mut e2, mut m) = (0.0, 0);
         for (r, d) in want.iter().filter(|w| !held.contains(&w.0)) {
             let moved = [after[*r][0] - before[*r][0], after[*r][1] - before[*r][1]];
@@ -308,7 +308,7 @@ fn a_blocked_arm_is_braked_and_reported_with_its_current() {
     );
     // Braked where it was blocked, short of the commanded full extension, and the firmware
     // says so.
-    let j = tw.true_joints()[a];
+    let j = tw.with_oracle(|o| o.joints_deg())[a];
     assert!(j[1] > 3.0, "beta {:.1} deg", j[1]);
     let fw = fp.positions()[&a].as_ref().unwrap().beta_deg;
     assert!(

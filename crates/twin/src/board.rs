@@ -34,7 +34,9 @@ pub struct BoardConfig {
     pub supply: SupplyParams,
     /// Thermal model.
     pub thermal: Thermal,
-    /// Assign node ids at power-up as the host's discovery would (off: the host discovers).
+    /// Write node ids into the firmware at power-up, as a finished discovery would have
+    /// (default off: the nodes boot unassigned, as at first light, and the host's discovery
+    /// finds them by UID and gives them their ids).
     pub preassign_ids: bool,
     /// Largest error of the firmware's initial alpha_hs0 estimate, electrical degrees: each
     /// rotor's true offset is drawn uniformly within +/- this of the firmware's 0 (paper:
@@ -61,7 +63,7 @@ impl Default for BoardConfig {
             power: PowerParams::default(),
             supply: SupplyParams::default(),
             thermal: Thermal::default(),
-            preassign_ids: true,
+            preassign_ids: false,
             hs0_uncertainty_deg: 40.0,
             factory_image_body: 1024,
             cruise: true,
@@ -122,12 +124,12 @@ impl Board {
         let mut mcus = Vec::with_capacity(POSITIONERS);
         let image = (config.factory_image_body > 0)
             .then(|| crate::mcu::factory_image(config.factory_image_body));
-        for (i, (j, part)) in joints_deg.iter().zip(parts).enumerate() {
-            let mut uid = [0u8; 12];
-            rng.fill(&mut uid);
-            uid[0] = module;
-            uid[1] = board;
-            uid[2] = i as u8;
+        let uids = stm32_uids(POSITIONERS, seed);
+        for ((j, part), uid) in joints_deg.iter().zip(parts).zip(uids) {
+            // The 12 bytes the unique ids were once drawn from stay in the stream, so a seed's
+            // rotor offsets and sensing noise are those of earlier runs.
+            let mut stream_compat = [0u8; 12];
+            rng.fill(&mut stream_compat);
             let u = config.hs0_uncertainty_deg.abs();
             let off = |r: &mut ChaCha8Rng| {
                 if u > 0.0 {
@@ -380,4 +382,39 @@ impl Board {
         self.mcu_mut(positioner)?.hang();
         Ok(())
     }
+}
+
+/// The 96-bit unique ids of the `n` MCUs of one board, laid out as the STM32G4's (RM0440,
+/// 48.1 "Unique device ID register"): bits 31:0 the X and Y coordinates of the die on its wafer
+/// (BCD, 16 bits each), bits 39:32 the wafer number, bits 95:40 the lot number (7 ASCII
+/// characters). ASSUMPTION: the 21 MCUs of a board come off one reel, so they share lot and
+/// wafer and differ only in their die coordinates (drawn distinct, up to 99 per axis); boards
+/// draw their own lot. Nothing in a UID says where the MCU is mounted.
+pub fn stm32_uids(n: usize, seed: u64) -> Vec<[u8; 12]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5354_4D33_3255_4944);
+    const LOT_CHARS: &[u8] = b"0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZ";
+    let mut lot = [0u8; 7];
+    for c in &mut lot {
+        *c = LOT_CHARS[rng.random_range(0..LOT_CHARS.len())];
+    }
+    let wafer: u8 = rng.random_range(1..=25);
+    let bcd = |v: u16| ((v / 10) << 4) | (v % 10);
+    let mut coords: Vec<(u16, u16)> = Vec::with_capacity(n);
+    while coords.len() < n {
+        let c = (rng.random_range(1..=99), rng.random_range(1..=99));
+        if !coords.contains(&c) {
+            coords.push(c);
+        }
+    }
+    coords
+        .into_iter()
+        .map(|(x, y)| {
+            let xy = (u32::from(bcd(x)) << 16) | u32::from(bcd(y));
+            let mut uid = [0u8; 12];
+            uid[..4].copy_from_slice(&xy.to_le_bytes());
+            uid[4] = wafer;
+            uid[5..].copy_from_slice(&lot);
+            uid
+        })
+        .collect()
 }

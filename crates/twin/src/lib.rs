@@ -13,8 +13,9 @@
 //! | board | [`board`] | 21 MCUs, sync line, shared transceiver, supply, power, thermal |
 //! | supply | [`supply`] | 12 V input profile, bulk hold-up, rails, PVD / reset thresholds |
 //! | power | [`power`] | rail loads from datasheets, MCU duty cycle from instruction counts, thermal RC |
-//! | bus | [`can`], [`segment`] | bit-timed CAN segment: arbitration, ACK, error frames, counters, bus-off |
+//! | bus | [`can`], [`segment`], [`confinement`] | bit-timed CAN segment: arbitration, identical frames merged, ACK, error frames, ISO 11898-1 error counters, error-passive, bus-off |
 //! | plane | [`plane`] | segments of a geometry layout advanced together; neighbour contacts |
+//! | truth | [`oracle`] | the one read-only door to the ground truth (reports, plots, camera renderer, tests) |
 //! | scenarios | [`scenario`] | datum traces, power budgets and the validation scenarios |
 //! | speed | [`bench`] | every robot moving: positioner-ticks per wall- and CPU-second |
 //!
@@ -35,6 +36,7 @@ pub mod error;
 pub mod flash;
 pub mod manufacturing;
 pub mod mcu;
+pub mod oracle;
 pub mod params;
 pub mod plane;
 pub mod power;
@@ -50,6 +52,7 @@ pub use electrical::{BridgeDrive, PwmPeriod};
 pub use error::TwinError;
 pub use manufacturing::{AxisSpread, Tolerance, World};
 pub use mcu::Mcu;
+pub use oracle::Oracle;
 pub use params::{AxisParams, DriveParams, GearParams, JointParams, MotorParams};
 pub use plane::{FocalPlane, ParallelSplit};
 pub use segment::{Received, Segment};

@@ -16,12 +16,11 @@
 //! re-checked until then. No contact is ever missed by more than the tick it happens in.
 
 use rayon::prelude::*;
-use tessera_geometry::{JointAngles, Layout, Point2};
+use tessera_geometry::{JointAngles, Layout};
 
 use crate::axis::JointLoad;
 use crate::board::{Board, BoardConfig, POSITIONERS};
 use crate::error::TwinError;
-use crate::params::AxisParams;
 use crate::segment::{Segment, TICK_NS};
 
 /// Where a robot of the layout lives in the twin.
@@ -199,7 +198,7 @@ impl FocalPlane {
             loaded: Vec::new(),
             now_ns: 0,
         };
-        plane.last_joints = plane.true_joints();
+        plane.last_joints = plane.oracle().joints_deg();
         Ok(plane)
     }
 
@@ -275,49 +274,26 @@ impl FocalPlane {
         })
     }
 
-    /// True joint angles of every robot (layout order), degrees.
-    pub fn true_joints(&self) -> Vec<[f64; 2]> {
-        self.slots
+    /// The board-test record: which MCU UID sits at which bus address, per segment (paper,
+    /// "Manufacturing and testing at scale": every board is tested before integration, and the
+    /// test station reads each MCU's UID at its positioner index; the module and board numbers
+    /// come from where the board is mounted). It is a manufacturing record the host's discovery
+    /// may use as its commissioning map, not ground truth of the physics.
+    pub fn board_test_record(&self) -> Vec<Vec<([u8; 12], tessera_protocol::NodeId)>> {
+        self.segments
             .iter()
             .map(|s| {
-                self.segments
-                    .get(s.segment)
-                    .and_then(|g| g.boards.get(s.board))
-                    .and_then(|b| b.mcus.get(s.positioner))
-                    .map_or([0.0; 2], |m| m.joints_deg())
+                s.boards
+                    .iter()
+                    .flat_map(|b| {
+                        b.mcus.iter().enumerate().filter_map(|(i, m)| {
+                            tessera_protocol::NodeId::new(b.module, b.board, i as u8)
+                                .ok()
+                                .map(|n| (m.hw.uid, n))
+                        })
+                    })
+                    .collect()
             })
-            .collect()
-    }
-
-    /// Every robot's true (alpha, beta) part (layout order): its own motor, gear and stops in
-    /// the adversarial world. Truth, for reports and tests: the host sees none of it.
-    pub fn true_axis_params(&self) -> Vec<[AxisParams; 2]> {
-        self.slots
-            .iter()
-            .filter_map(|s| {
-                self.segments
-                    .get(s.segment)
-                    .and_then(|g| g.boards.get(s.board))
-                    .and_then(|b| b.mcus.get(s.positioner))
-                    .map(|m| [m.axes[0].params, m.axes[1].params])
-            })
-            .collect()
-    }
-
-    /// True (alpha, beta) gear backlash of every robot (layout order), deg.
-    pub fn true_backlash_deg(&self) -> Vec<[f64; 2]> {
-        self.true_axis_params()
-            .iter()
-            .map(|p| [p[0].gear.backlash_deg, p[1].gear.backlash_deg])
-            .collect()
-    }
-
-    /// True fibre positions (layout order), mm on the focal plane.
-    pub fn true_fibre_positions(&self) -> Vec<Point2> {
-        self.true_joints()
-            .iter()
-            .zip(&self.layout.robots)
-            .map(|(j, r)| r.calibration.forward(JointAngles::new(j[0], j[1])))
             .collect()
     }
 
@@ -328,11 +304,7 @@ impl FocalPlane {
         camera: &tessera_metrology::Camera,
         seed: u64,
     ) -> Result<tessera_metrology::Image, TwinError> {
-        let fibres: Vec<[f64; 2]> = self
-            .true_fibre_positions()
-            .iter()
-            .map(|p| [p.x_mm, p.y_mm])
-            .collect();
+        let fibres = self.oracle().fibre_xy_mm();
         let fiducials: Vec<[f64; 2]> = self
             .layout
             .fiducials

@@ -61,8 +61,15 @@ pub struct DatumTrace {
 }
 
 impl Bench {
-    /// Builds and powers a board with robots at `joints_deg` (21 pairs) and lets it boot.
-    pub fn new(config: BoardConfig, joints_deg: &[[f64; 2]], seed: u64) -> Result<Self, TwinError> {
+    /// Builds and powers a board with robots at `joints_deg` (21 pairs) and lets it boot. The
+    /// bench is a board-test station: it programs node ids (0, 0, 0-20) into the MCUs itself
+    /// (whatever `config.preassign_ids` says), so its requests are addressed from the start.
+    pub fn new(
+        mut config: BoardConfig,
+        joints_deg: &[[f64; 2]],
+        seed: u64,
+    ) -> Result<Self, TwinError> {
+        config.preassign_ids = true;
         let board = Board::new(config, 0, 0, joints_deg, seed)?;
         let mut seg = Segment::new(0, vec![board], seed);
         seg.power_on();

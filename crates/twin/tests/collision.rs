@@ -280,7 +280,12 @@ fn contact_run(speed_deg_s: f64, overlap_mm: f64) -> ContactRun {
     let n = layout.neighbours();
     let (i, j) = n.pairs().find(|(a, b)| a / 21 != b / 21).unwrap();
     let (ai, aj, bj) = collision_poses(&layout, i, j, overlap_mm);
-    let mut plane = FocalPlane::new(layout, &BoardConfig::default(), 5).unwrap();
+    // The test addresses the robots by node id: ids written as a finished discovery leaves them.
+    let cfg = BoardConfig {
+        preassign_ids: true,
+        ..BoardConfig::default()
+    };
+    let mut plane = FocalPlane::new(layout, &cfg, 5).unwrap();
     for (r, a, b) in [(i, ai, 175.0), (j, aj, bj)] {
         let (board, p) = plane.board_of(r).unwrap();
         board.mcus[p].axes[0].place(a);
@@ -288,7 +293,7 @@ fn contact_run(speed_deg_s: f64, overlap_mm: f64) -> ContactRun {
     }
     plane.boot().unwrap();
     for r in [i, j] {
-        let jt = plane.true_joints()[r];
+        let jt = plane.oracle().joints_deg()[r];
         send(
             &mut plane,
             r,
@@ -328,7 +333,7 @@ fn contact_run(speed_deg_s: f64, overlap_mm: f64) -> ContactRun {
             beta: Some(JointAngle(40_000)),
         },
     );
-    let j_start = plane.true_joints()[j];
+    let j_start = plane.oracle().joints_deg()[j];
     let mut run = ContactRun {
         contact: None,
         first_slip: None,
@@ -381,7 +386,7 @@ fn contact_run(speed_deg_s: f64, overlap_mm: f64) -> ContactRun {
             break;
         }
     }
-    let j_end = plane.true_joints()[j];
+    let j_end = plane.oracle().joints_deg()[j];
     run.neighbour_pushed_deg = (j_end[0] - j_start[0]).abs() + (j_end[1] - j_start[1]).abs();
     run
 }

@@ -13,7 +13,7 @@ fn a_module_plane_renders_its_true_fibres() {
     assert_eq!(plane.segments.len(), 1);
     assert_eq!(plane.segments[0].boards.len(), 3);
     plane.boot().unwrap();
-    let fibres = plane.true_fibre_positions();
+    let fibres = plane.oracle().fibre_positions();
     let radius = fibres.iter().map(|p| p.norm()).fold(0.0, f64::max) + 5.0;
     let cam = Camera::covering(radius);
     let img = plane.render_fvc_image(&cam, 1).unwrap();

@@ -30,7 +30,7 @@ fn the_parallel_split_does_not_change_the_result() {
         let mut p = module_plane(true);
         p.split = split;
         p.advance(200 * 500_000);
-        runs.push((bits(&p.true_joints()), p.contact_stats));
+        runs.push((bits(&p.oracle().joints_deg()), p.contact_stats));
     }
     assert_eq!(runs[0], runs[1]);
     assert_eq!(runs[0], runs[2]);
@@ -42,7 +42,7 @@ fn the_parallel_split_does_not_change_the_result() {
     let one = pool.install(|| {
         let mut p = module_plane(true);
         p.advance(200 * 500_000);
-        (bits(&p.true_joints()), p.contact_stats)
+        (bits(&p.oracle().joints_deg()), p.contact_stats)
     });
     assert_eq!(runs[0], one);
 }
@@ -70,9 +70,9 @@ fn cruise_agrees_with_the_full_model_on_a_module_of_firmware_moves() {
         full.advance(100 * 500_000);
         fast.advance(100 * 500_000);
         for (r, (a, b)) in full
-            .true_joints()
+            .oracle().joints_deg()
             .iter()
-            .zip(fast.true_joints())
+            .zip(fast.oracle().joints_deg())
             .enumerate()
         {
             for k in 0..2 {

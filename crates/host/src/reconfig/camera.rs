@@ -124,23 +124,14 @@ impl FiberViewCamera for TwinFvc {
     }
     fn expose(&mut self, k: u64) -> Result<Image, MetrologyError> {
         let p = crate::transport::twin::lock(&self.plane);
-        let fibres: Vec<[f64; 2]> = p
-            .true_fibre_positions()
-            .iter()
-            .map(|q| [q.x_mm, q.y_mm])
-            .collect();
+        let fibres = p.oracle().fibre_xy_mm();
         let fid = fiducials_of(&p.layout);
         drop(p);
         self.camera.expose_positions(&fibres, &fid, k)
     }
     fn truth(&self) -> Option<Vec<Option<[f64; 2]>>> {
         let p = crate::transport::twin::lock(&self.plane);
-        Some(
-            p.true_fibre_positions()
-                .iter()
-                .map(|q| Some([q.x_mm, q.y_mm]))
-                .collect(),
-        )
+        Some(p.oracle().fibre_xy_mm().into_iter().map(Some).collect())
     }
 }
 
