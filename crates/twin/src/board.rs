@@ -46,6 +46,8 @@ pub struct BoardConfig {
     /// every boot; the twin runs the firmware as Rust, so a short body keeps a MUST plane's
     /// flash small). 0 = no image: the MCUs stay in the bootloader's update mode.
     pub factory_image_body: usize,
+    /// What the MCUs' interrupts cost in CPU time (QEMU instruction counts; [`crate::cpu`]).
+    pub cpu: crate::cpu::CpuCost,
     /// Let the axes use the validated cruise reduction in free constant-speed motion
     /// ([`crate::axis::cruise`]); off runs the full model on every tick.
     pub cruise: bool,
@@ -66,6 +68,7 @@ impl Default for BoardConfig {
             preassign_ids: false,
             hs0_uncertainty_deg: 40.0,
             factory_image_body: 1024,
+            cpu: crate::cpu::CpuCost::default(),
             cruise: true,
         }
     }
@@ -143,6 +146,7 @@ impl Board {
                 axes: part,
                 sensing: config.sensing,
                 factory,
+                cpu: config.cpu,
             };
             let mut m = Mcu::new(uid, hw, *j, offsets, rng.random());
             for a in &mut m.axes {

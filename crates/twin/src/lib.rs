@@ -9,7 +9,7 @@
 //! | parts | [`manufacturing`] | each robot's own part drawn from documented tolerances around the preset (adversarial world) |
 //! | current sense | [`sensing`] | shunt, INA (gain/offset/noise), RC anti-alias filter (the mean DC-link current), REF-net reference, 12-bit ADC with x16 oversampling |
 //! | flash | [`flash`] | sparse 128 KB STM32G431 flash with timing and power-cut tearing |
-//! | MCU | [`mcu`] | the firmware's hardware traits on the above; watchdog; CAN mailboxes |
+//! | MCU | [`mcu`], [`cpu`] | the firmware's hardware traits on the above; watchdog; CAN mailboxes; CPU time of the tick and receive interrupts from QEMU instruction counts |
 //! | board | [`board`] | 21 MCUs, sync line, shared transceiver, supply, power, thermal |
 //! | supply | [`supply`] | 12 V input profile, bulk hold-up, rails, PVD / reset thresholds |
 //! | power | [`power`] | rail loads from datasheets, MCU duty cycle from instruction counts, thermal RC |
@@ -31,6 +31,7 @@ pub mod bench;
 pub mod board;
 pub mod can;
 pub mod confinement;
+pub mod cpu;
 pub mod electrical;
 pub mod error;
 pub mod flash;
@@ -48,6 +49,7 @@ pub mod supply;
 pub use axis::{AxisModel, JointLoad, TickOutput};
 pub use board::{Board, BoardConfig};
 pub use can::{BusStats, FaultInjection};
+pub use cpu::{CpuCost, CpuStats};
 pub use electrical::{BridgeDrive, PwmPeriod};
 pub use error::TwinError;
 pub use manufacturing::{AxisSpread, Tolerance, World};

@@ -24,6 +24,7 @@ use tessera_protocol::{Frame, NodeId};
 
 use crate::axis::{AxisModel, JointLoad, TickOutput};
 use crate::can::{ErrorCounters, Pending};
+use crate::cpu::{Cpu, CpuCost, TickLoad, TickSlot};
 use crate::electrical::BridgeDrive;
 use crate::flash::McuFlash;
 use crate::params::AxisParams;
@@ -73,6 +74,8 @@ pub struct McuHw {
     pub flash: McuFlash,
     /// The application's boot request (`TAMP_BKP0R`: survives a system reset, not a power loss).
     pub boot_request: bool,
+    /// Frames the running handler transmits are queued at its end, ns (0: at `now_us`).
+    pub tx_at_ns: u64,
 }
 
 impl McuHw {
@@ -94,6 +97,7 @@ impl McuHw {
             bootloader_requested: false,
             flash: McuFlash::new(APPLICATION_DATA),
             boot_request: false,
+            tx_at_ns: 0,
         }
     }
 
@@ -149,7 +153,7 @@ impl CanTx for McuHw {
         }
         self.tx.push(Pending {
             frame: *frame,
-            queued_at_ns: self.now_us * 1000,
+            queued_at_ns: self.tx_at_ns.max(self.now_us * 1000),
         });
         Ok(())
     }
@@ -300,6 +304,8 @@ pub struct Mcu {
     pub program: Program,
     /// Fault-confinement counters of the MCU's FDCAN controller (reset with the MCU).
     pub can: ErrorCounters,
+    /// The CPU's timeline and the cost of the application's interrupts.
+    pub cpu: Cpu,
     rx: Vec<Frame>,
     pending_id: Option<NodeId>,
     factory: Config,
@@ -342,6 +348,8 @@ pub struct McuParts {
     pub sensing: SensingParams,
     /// The firmware's factory configuration ([`factory_config`] of the nominal parts).
     pub factory: Config,
+    /// What its CPU's interrupts cost.
+    pub cpu: CpuCost,
 }
 
 impl Mcu {
@@ -358,6 +366,7 @@ impl Mcu {
             axes: params,
             sensing,
             factory: cfg,
+            ..
         } = parts;
         Self {
             fw: Positioner::new(cfg),
@@ -376,6 +385,7 @@ impl Mcu {
             stats: McuStats::default(),
             program: Program::Application,
             can: ErrorCounters::default(),
+            cpu: Cpu::new(parts.cpu),
             rx: Vec::with_capacity(RX_DEPTH),
             pending_id: None,
             factory: cfg,
@@ -438,6 +448,7 @@ impl Mcu {
         self.hw.flash.set_writable(BOOTLOADER_WRITABLE);
         self.rx.clear();
         self.can = self.can.fresh();
+        self.cpu.reset(now_us * 1000);
         self.run = RunState::Running;
         if cause == ResetCause::Watchdog {
             self.stats.watchdog_resets += 1;
@@ -544,31 +555,64 @@ impl Mcu {
     /// The board's sync line fell.
     pub fn sync_edge(&mut self, now_us: u64) {
         if self.cpu_free(now_us) && matches!(self.program, Program::Application) {
-            self.hw.now_us = now_us;
+            let start = self.cpu.sync(now_us * 1000);
+            self.hw.now_us = start / 1000;
             self.fw.on_sync_edge(&mut self.hw);
         }
     }
 
-    /// A frame arrived at `now_us`: handled at once if the CPU is free, else queued.
-    pub fn receive(&mut self, frame: &Frame, now_us: u64) -> bool {
+    /// A frame arrived (end of frame at `now_ns`). The application's receive interrupt runs
+    /// when the CPU is free (after the interrupt in progress: [`Cpu::frame`]), its reply queued
+    /// at the handler's end; a fourth frame waiting in the 3-element FIFO is lost. While flash
+    /// stalls the CPU, frames wait in the FIFO until the next tick.
+    pub fn receive(&mut self, frame: &Frame, now_ns: u64) -> bool {
         match self.run {
             RunState::Off | RunState::Hung => return true,
             RunState::Running => {}
         }
-        if self.cpu_free(now_us) {
-            self.hw.now_us = now_us;
-            match &mut self.program {
-                Program::Bootloader(bl) => bl.on_can_frame(&mut self.hw, frame),
-                Program::Application => self.fw.on_can_frame(&mut self.hw, frame),
+        let now_us = now_ns / 1000;
+        if !self.cpu_free(now_us) {
+            if self.rx.len() + self.cpu.fifo_len(now_ns) < RX_DEPTH {
+                self.rx.push(*frame);
+                return true;
             }
-            self.stats.frames_handled += 1;
-            true
-        } else if self.rx.len() < RX_DEPTH {
-            self.rx.push(*frame);
-            true
-        } else {
             self.stats.rx_overflows += 1;
-            false
+            return false;
+        }
+        match &mut self.program {
+            Program::Bootloader(bl) => {
+                // The bootloader's handlers are not metered: charged nothing.
+                self.hw.now_us = now_us;
+                bl.on_can_frame(&mut self.hw, frame);
+            }
+            Program::Application => {
+                if self.cpu.fifo_len(now_ns) >= RX_DEPTH {
+                    self.stats.rx_overflows += 1;
+                    return false;
+                }
+                let (start, end) = self.cpu.frame(now_ns, frame);
+                self.hw.now_us = start / 1000;
+                self.hw.tx_at_ns = end;
+                self.fw.on_can_frame(&mut self.hw, frame);
+                self.hw.tx_at_ns = 0;
+            }
+        }
+        self.stats.frames_handled += 1;
+        true
+    }
+
+    /// What the firmware's tick has to do now (its cost).
+    fn tick_load(&self) -> TickLoad {
+        let datum = self
+            .fw
+            .axes
+            .iter()
+            .any(|a| matches!(a.motion, tessera_firmware::axis::Motion::Datum { .. }));
+        match self.fw.axes.iter().filter(|a| a.is_moving()).count() {
+            _ if datum => TickLoad::Datum,
+            0 => TickLoad::Holding,
+            1 => TickLoad::OneMoving,
+            _ => TickLoad::BothMoving,
         }
     }
 
@@ -600,11 +644,19 @@ impl Mcu {
             self.stats.missed_ticks += 1;
             return;
         }
+        // Frames that waited out a flash stall: FDCAN1_IT0 has the lower vector number, so it
+        // runs before the tick's TIM3 when both are pending.
         let queued = std::mem::take(&mut self.rx);
         for f in &queued {
             match &mut self.program {
                 Program::Bootloader(bl) => bl.on_can_frame(&mut self.hw, f),
-                Program::Application => self.fw.on_can_frame(&mut self.hw, f),
+                Program::Application => {
+                    let (start, end) = self.cpu.frame(now_us * 1000, f);
+                    self.hw.now_us = start / 1000;
+                    self.hw.tx_at_ns = end;
+                    self.fw.on_can_frame(&mut self.hw, f);
+                    self.hw.tx_at_ns = 0;
+                }
             }
             self.stats.frames_handled += 1;
         }
@@ -628,8 +680,17 @@ impl Mcu {
             TickRate::Stopped => false,
         };
         if run_tick {
-            self.fw.on_tick(&mut self.hw);
-            self.stats.ticks += 1;
+            let period_ns = TICK_US * 1000;
+            match self.cpu.tick(now_us * 1000, period_ns, self.tick_load()) {
+                TickSlot::Runs(start) => {
+                    self.hw.now_us = start / 1000;
+                    self.hw.tx_at_ns = self.cpu.free_at_ns;
+                    self.fw.on_tick(&mut self.hw);
+                    self.hw.tx_at_ns = 0;
+                    self.stats.ticks += 1;
+                }
+                TickSlot::Lost => {}
+            }
         }
         self.idle(now_us);
         // ASSUMPTION: the IWDG is frozen in the low-power modes (option bit IWDG_STOP = 0), so

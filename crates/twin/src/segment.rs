@@ -172,6 +172,15 @@ impl Segment {
         s
     }
 
+    /// CPU counters of every MCU of the segment, summed (maxima of the maxima).
+    pub fn cpu_stats(&self) -> crate::cpu::CpuStats {
+        let mut s = crate::cpu::CpuStats::default();
+        for m in self.boards.iter().flat_map(|b| &b.mcus) {
+            s.accumulate(&m.cpu.stats);
+        }
+        s
+    }
+
     /// Advances virtual time by `duration_ns`.
     pub fn advance(&mut self, duration_ns: u64) {
         let end = self.now_ns + duration_ns;
@@ -490,7 +499,6 @@ impl Segment {
             Ok(Id::Bulk(_)) => Some(None),
             _ => None,
         };
-        let t_us = eof_ns / 1000;
         for (bi, b) in self.boards.iter_mut().enumerate() {
             if !b.transceiver_ok {
                 continue;
@@ -515,7 +523,7 @@ impl Segment {
                 if !wanted {
                     continue;
                 }
-                m.receive(frame, t_us);
+                m.receive(frame, eof_ns);
                 queued |= !m.hw.tx.is_empty();
             }
             if queued {
