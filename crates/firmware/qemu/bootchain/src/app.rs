@@ -16,10 +16,10 @@ use tessera_firmware::layout::{self, APPLICATION_DATA, APPLICATION_VECTOR_TABLE}
 use tessera_firmware::{Config, Positioner};
 use tessera_protocol::{FirmwareVersion, Frame};
 
-use crate::boot_board::{START_STAMP, system_reset};
+use crate::boot_board::system_reset;
 use crate::flash::{self, FlashModel};
 use crate::link::{self, Link, Record};
-use crate::mps2::{self, NVIC_WORDS, RESET_SOFTWARE, backup};
+use crate::mps2::{self, NVIC_WORDS, backup};
 
 /// 2 kHz control tick from the 25 MHz SysTick (paper, "Application firmware").
 const TICK_RELOAD: u32 = mps2::SYSCLK_HZ / 2000 - 1;
@@ -156,7 +156,9 @@ impl Monitors for AppBoard {
     }
 }
 impl Watchdog for AppBoard {
-    fn feed(&mut self) {}
+    fn feed(&mut self) {
+        mps2::feed_watchdog();
+    }
 }
 impl Clock for AppBoard {
     fn now_us(&self) -> u32 {
@@ -194,31 +196,30 @@ impl Flash for AppBoard {
 pub fn run(version: FirmwareVersion) -> ! {
     let entry_clocks = mps2::now_clocks();
     let h = Handover::read();
+    // Re-time the watchdog the bootloader started (as board-g4 re-times the IWDG).
+    mps2::start_watchdog();
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         system_reset(false)
     };
     link::init();
-    let started = mps2::read(START_STAMP);
     link::say(format_args!(
         "app: version {version} running; VTOR {:#010x} MSP {:#010x} table SP {:#010x} reset {:#010x} own {:#010x} NVIC en {:#x} pend {:#x} systick {} irq-on {}",
-        h.vtor, h.msp, h.table_sp, h.table_reset, h.own_reset, h.nvic_enabled, h.nvic_pending,
-        h.systick_live, h.interrupts_enabled
+        h.vtor,
+        h.msp,
+        h.table_sp,
+        h.table_reset,
+        h.own_reset,
+        h.nvic_enabled,
+        h.nvic_pending,
+        h.systick_live,
+        h.interrupts_enabled
     ));
     match h.failure() {
         None => link::say(format_args!("jump check: pass")),
         Some(why) => link::say(format_args!("jump check: FAIL: {why}")),
     }
-    link::say(format_args!(
-        "meter: decision {} start {} entry {} clocks",
-        mps2::read(backup::BOOT_STAMP),
-        started,
-        entry_clocks
-    ));
-    let reset = if mps2::read(backup::RESET_CAUSE) == RESET_SOFTWARE {
-        ResetCause::Software
-    } else {
-        ResetCause::PowerOn
-    };
+    // The reset flags: read, then cleared (the application owns them, as on the G4).
+    let reset = mps2::reset_cause();
     mps2::write(backup::RESET_CAUSE, 0);
     let mut board = AppBoard {
         flash: FlashModel::new(APPLICATION_DATA),
@@ -227,8 +228,12 @@ pub fn run(version: FirmwareVersion) -> ! {
     };
     let mut p = Positioner::new(Config::default());
     p.boot(&mut board);
+    link::say(format_args!(
+        "app: reset {reset:?} status {:#010x}",
+        p.status().0
+    ));
     start_tick(&mut cp.SYST);
-    main_loop(&mut p, &mut board)
+    main_loop(&mut p, &mut board, entry_clocks)
 }
 
 fn start_tick(syst: &mut SYST) {
@@ -239,14 +244,16 @@ fn start_tick(syst: &mut SYST) {
     syst.enable_counter();
 }
 
-fn main_loop(p: &mut Positioner, board: &mut AppBoard) -> ! {
+fn main_loop(p: &mut Positioner, board: &mut AppBoard, entry_clocks: u32) -> ! {
     let mut link = Link::new();
     let mut first_tick = true;
+    let mut idle = 0u32;
     loop {
         while let Some(r) = link.poll() {
             match r {
                 Record::Frame(f) => p.on_can_frame(board, &f),
                 Record::Cut(c) => flash::arm(c),
+                Record::Hang => mps2::stall(),
             }
             if board.reboot {
                 system_reset(true);
@@ -256,12 +263,26 @@ fn main_loop(p: &mut Positioner, board: &mut AppBoard) -> ! {
             p.on_tick(board);
             if first_tick {
                 first_tick = false;
-                link::say(format_args!("meter: first tick {} clocks", mps2::now_clocks()));
+                report_boot_path(entry_clocks, idle);
             }
         }
         if !p.on_idle(board) {
-            cortex_m::asm::wfi();
+            mps2::sleep(&mut idle);
         }
     }
 }
 
+/// The boot path's meter, at the end of the first control tick: clock readings (25 MHz, from
+/// the bootloader's clock start) of the reset decision's length, the hand-over, the entry of
+/// this program and now, and the clocks each program spent asleep.
+fn report_boot_path(entry_clocks: u32, app_idle: u32) {
+    link::say(format_args!(
+        "meter: decision {} handover {} boot-idle {} entry {} first-tick {} app-idle {} clocks",
+        mps2::read(backup::BOOT_DECISION),
+        mps2::read(backup::BOOT_HANDOVER),
+        mps2::read(backup::BOOT_IDLE),
+        entry_clocks,
+        mps2::now_clocks(),
+        app_idle
+    ));
+}

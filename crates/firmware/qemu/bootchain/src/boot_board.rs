@@ -11,7 +11,9 @@
 //! 4. `handover::jump`: `VTOR`, `MSP`, branch to the reset vector (the same source as on the G4).
 //!
 //! The dual timer is left running: it is the meter of the boot path, which the application
-//! reads on its first instructions (the G4 resets its TIM2 instead).
+//! reads on its first instructions (the G4 resets its TIM2 instead). The watchdog keeps
+//! running, as the G4's IWDG does (it cannot be stopped); the application re-times it. The
+//! reset cause is left in its backup word for the application, as the G4 leaves `RCC_CSR`.
 
 use cortex_m::peripheral::{SCB, SYST, syst::SystClkSource};
 use tessera_firmware::boot::{BOOT_REQUEST_MAGIC, BootControl};
@@ -29,9 +31,6 @@ use crate::mps2::{self, NVIC_WORDS, RESET_SOFTWARE, backup, uart0};
 /// while the main loop sleeps (25 MHz / 1 kHz).
 const WAKE_RELOAD: u32 = mps2::SYSCLK_HZ / 1000 - 1;
 
-/// Clock reading when `Bootloader::poll` returned `StartApplication` (backup word).
-pub const START_STAMP: u32 = backup::BOOT_STAMP + 4;
-
 /// Every peripheral the bootloader uses.
 pub struct BootBoard {
     flash: FlashModel,
@@ -42,15 +41,12 @@ pub struct BootBoard {
 }
 
 impl BootBoard {
-    /// Starts the clock, the mock CAN and the 1 kHz wake-up; reads the reset cause.
+    /// Starts the watchdog, the clock, the mock CAN and the 1 kHz wake-up; reads the reset
+    /// cause (without clearing it).
     pub fn new(scb: SCB, mut syst: SYST) -> Self {
+        mps2::start_watchdog();
         mps2::start_clock();
-        let reset = if mps2::read(backup::RESET_CAUSE) == RESET_SOFTWARE {
-            ResetCause::Software
-        } else {
-            ResetCause::PowerOn
-        };
-        mps2::write(backup::RESET_CAUSE, 0);
+        let reset = mps2::reset_cause();
         link::init();
         syst.set_clock_source(SystClkSource::Core);
         syst.set_reload(WAKE_RELOAD);
@@ -75,9 +71,11 @@ impl BootBoard {
         self.reboot
     }
 
-    /// Hands the MCU to the verified application (module docs). Never returns.
-    pub fn start_application(mut self) -> ! {
-        mps2::write(START_STAMP, mps2::now_clocks());
+    /// Hands the MCU to the verified application (module docs), after `idle` clocks asleep.
+    /// Never returns.
+    pub fn start_application(mut self, idle: u32) -> ! {
+        mps2::write(backup::BOOT_HANDOVER, mps2::now_clocks());
+        mps2::write(backup::BOOT_IDLE, idle);
         cortex_m::interrupt::disable();
         // Instrumentation: leave the mock CAN line pending, as a frame arriving now would, so
         // that the application's check that the hand-over un-pended every line is not vacuous.
@@ -118,7 +116,9 @@ impl Clock for BootBoard {
 }
 
 impl Watchdog for BootBoard {
-    fn feed(&mut self) {}
+    fn feed(&mut self) {
+        mps2::feed_watchdog();
+    }
 }
 
 impl System for BootBoard {

@@ -9,15 +9,83 @@
 //! instructions, and the in-memory tests of `tessera-firmware` cover timing and torn words).
 //!
 //! A power cut can be armed ([`CutPoint`]): before the chosen operation the model reports
-//! `CUT` to the harness and stops, interrupts off, until QEMU is killed.
+//! `CUT` to the harness and stops ([`crate::mps2::power_down`]) until QEMU is killed. The
+//! model counts every operation by region since reset ([`OpCounts`]), so that the harness can
+//! place cuts at the boundaries the bootloader reports (see `bin/boot.rs`).
 
 use core::cell::Cell;
 
 use critical_section::Mutex;
 use tessera_firmware::flash::{Flash, FlashError};
-use tessera_firmware::layout::{DOUBLE_WORD, FLASH_BASE, FLASH_SIZE, PAGE_COUNT, PAGE_SIZE, PageRange};
+use tessera_firmware::layout::{
+    self, DOUBLE_WORD, FLASH_BASE, FLASH_SIZE, PAGE_COUNT, PAGE_SIZE, PageRange,
+};
 
-use crate::link;
+use crate::{link, mps2};
+
+/// Erases and programs since reset, by region of `tessera_firmware::layout`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct OpCounts {
+    /// Application slot: erases, programs.
+    pub app: (u32, u32),
+    /// Boot-status pages.
+    pub status: (u32, u32),
+    /// Staging area (the trajectory store).
+    pub staging: (u32, u32),
+    /// Configuration and position logs.
+    pub logs: (u32, u32),
+}
+
+impl core::fmt::Display for OpCounts {
+    /// `app E/P status E/P staging E/P logs E/P`, the line format the harness parses.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "app {}/{} status {}/{} staging {}/{} logs {}/{}",
+            self.app.0,
+            self.app.1,
+            self.status.0,
+            self.status.1,
+            self.staging.0,
+            self.staging.1,
+            self.logs.0,
+            self.logs.1
+        )
+    }
+}
+
+static COUNTS: Mutex<Cell<OpCounts>> = Mutex::new(Cell::new(OpCounts {
+    app: (0, 0),
+    status: (0, 0),
+    staging: (0, 0),
+    logs: (0, 0),
+}));
+
+/// The operations counted since reset.
+pub fn counts() -> OpCounts {
+    critical_section::with(|cs| COUNTS.borrow(cs).get())
+}
+
+fn count(kind: OpKind, page: u16) {
+    critical_section::with(|cs| {
+        let cell = COUNTS.borrow(cs);
+        let mut c = cell.get();
+        let slot = if layout::APPLICATION.contains(page) {
+            &mut c.app
+        } else if layout::BOOT_STATUS.contains(page) {
+            &mut c.status
+        } else if layout::STAGING.contains(page) {
+            &mut c.staging
+        } else {
+            &mut c.logs
+        };
+        match kind {
+            OpKind::Erase => slot.0 += 1,
+            OpKind::Program => slot.1 += 1,
+        }
+        cell.set(c);
+    });
+}
 
 /// Kind of flash operation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,15 +116,13 @@ static ARMED: Mutex<Cell<Option<(CutPoint, u32)>>> = Mutex::new(Cell::new(None))
 /// Arms `cut` (replacing any armed one).
 pub fn arm(cut: CutPoint) {
     critical_section::with(|cs| ARMED.borrow(cs).set(Some((cut, 0))));
-    link::say(format_args!("armed cut {cut:?}"));
+    link::say(format_args!("armed cut {cut:?} at ops {}", counts()));
 }
 
 fn before(kind: OpKind, page: u16) {
     let hit = critical_section::with(|cs| {
         let cell = ARMED.borrow(cs);
-        let Some((cut, seen)) = cell.get() else {
-            return None;
-        };
+        let (cut, seen) = cell.get()?;
         let inside = page >= cut.first_page && page < cut.first_page.saturating_add(cut.pages);
         if kind != cut.kind || !inside {
             return None;
@@ -70,10 +136,9 @@ fn before(kind: OpKind, page: u16) {
     if let Some(cut) = hit {
         cortex_m::interrupt::disable();
         link::say(format_args!("CUT {:?} page {page} n {}", cut.kind, cut.nth));
-        loop {
-            cortex_m::asm::nop();
-        }
+        mps2::power_down();
     }
+    count(kind, page);
 }
 
 /// The flash as one program sees it: it may erase and program only `writable`.

@@ -10,6 +10,7 @@
 //! |---|---|---|---|
 //! | `C` | id (4), length (1), data (8, zero padded) | both | one CAN frame |
 //! | `X` | kind (1: 0 erase, 1 program), first page (2), page count (2), n (4) | to the MCU | cut the power before the `n`-th (from 0) such flash operation in those pages |
+//! | `H` | nothing | to the MCU | stall the running program (interrupts masked, endless loop): the watchdog's case |
 //! | `T` | length (1), UTF-8 text | from the MCU | a line for the harness (boot checks, measurements) |
 
 use core::cell::RefCell;
@@ -46,15 +47,14 @@ pub enum Record {
     Frame(Frame),
     /// A power cut to arm.
     Cut(CutPoint),
+    /// Stall: a control loop that stopped (the watchdog must reset the MCU).
+    Hang,
 }
 
 /// Enables UART0 (receive interrupt included) and its NVIC line.
 pub fn init() {
     mps2::write(uart0::BAUDDIV, 16);
-    mps2::write(
-        uart0::CTRL,
-        uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN,
-    );
+    mps2::write(uart0::CTRL, uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN);
     enable_irq();
 }
 
@@ -135,10 +135,7 @@ impl Link {
             r.head = (r.head + 1) % r.buf.len();
             r.len -= 1;
             if r.len == r.buf.len() - 1 {
-                mps2::write(
-                    uart0::CTRL,
-                    uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN,
-                );
+                mps2::write(uart0::CTRL, uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN);
             }
             b
         })
@@ -155,9 +152,12 @@ impl Link {
             let need = match self.rec[0] {
                 b'C' => FRAME_RECORD,
                 b'X' => CUT_RECORD,
+                b'H' => 1,
                 other => {
                     self.have = 0;
-                    say(format_args!("link: unknown record byte {other:#04x} skipped"));
+                    say(format_args!(
+                        "link: unknown record byte {other:#04x} skipped"
+                    ));
                     continue;
                 }
             };
@@ -202,6 +202,7 @@ fn decode(rec: &[u8; FRAME_RECORD]) -> Option<Record> {
                 nth: le32(rec, 6),
             }))
         }
+        b'H' => Some(Record::Hang),
         _ => None,
     }
 }
@@ -225,7 +226,10 @@ pub fn send_frame(frame: &Frame) {
 
 /// A text line for the harness, cut at 200 bytes.
 pub fn say(args: fmt::Arguments<'_>) {
-    let mut line = Line { buf: [0; 200], len: 0 };
+    let mut line = Line {
+        buf: [0; 200],
+        len: 0,
+    };
     let _ = fmt::write(&mut line, args);
     put(b'T');
     put(line.len as u8);

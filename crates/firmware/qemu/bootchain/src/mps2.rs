@@ -53,6 +53,30 @@ pub mod dualtimer {
     pub const FREE_RUNNING_32: u32 = (1 << 7) | (1 << 1);
 }
 
+/// CMSDK APB watchdog (DDI 0479C 4.6; QEMU `mps2.c` maps it at 0x4000_8000, clocked by the
+/// 25 MHz system clock, its interrupt on the NMI). The counter counts down from `LOAD`; at zero
+/// it raises the interrupt and reloads; at zero again with the interrupt still raised and
+/// `RESEN` set it resets the machine (QEMU: a system reset, as `SYSRESETREQ`). Writing
+/// `INTCLR` clears the interrupt and reloads the counter: the feed.
+pub mod watchdog {
+    /// Reload value.
+    pub const LOAD: u32 = 0x4000_8000;
+    /// Control: bit 0 interrupt (and counter) enable, bit 1 reset enable.
+    pub const CONTROL: u32 = 0x4000_8008;
+    /// Interrupt clear: any write clears the interrupt and reloads the counter.
+    pub const INTCLR: u32 = 0x4000_800C;
+    /// Lock: [`UNLOCK`] enables writes to the other registers, anything else disables them.
+    pub const LOCK: u32 = 0x4000_8C00;
+    /// The unlock key.
+    pub const UNLOCK: u32 = 0x1ACC_E551;
+    /// CONTROL: interrupt and reset enabled.
+    pub const INT_AND_RESET: u32 = 0b11;
+    /// Half the G4's 50 ms IWDG time-out (`board-g4` `config::WATCHDOG_TIMEOUT_MS`) at 25 MHz:
+    /// the CMSDK watchdog resets on its second time-out, 50 ms after the last feed, as the
+    /// IWDG does on its first.
+    pub const HALF_TIMEOUT_CLOCKS: u32 = super::SYSCLK_HZ / 1000 * 25;
+}
+
 /// Interrupt lines of the AN386 image that the NVIC implements (QEMU `mps2.c`: `num-irq` 32):
 /// one NVIC enable/pending word.
 pub const NVIC_WORDS: usize = 1;
@@ -65,12 +89,66 @@ pub mod backup {
     pub const BOOT_REQUEST: u32 = 0x203F_FF00;
     /// Reset cause left by the program that reset the MCU ([`super::RESET_SOFTWARE`]).
     pub const RESET_CAUSE: u32 = 0x203F_FF04;
-    /// Free-running-clock reading of the bootloader at reset (SysTick-free cold-boot meter).
-    pub const BOOT_STAMP: u32 = 0x203F_FF08;
+    /// Clocks the bootloader's `Bootloader::boot` took (the reset decision).
+    pub const BOOT_DECISION: u32 = 0x203F_FF08;
+    /// Clock reading when the bootloader began its hand-over to the application.
+    pub const BOOT_HANDOVER: u32 = 0x203F_FF0C;
+    /// Clocks the bootloader spent asleep (`WFI`) before the hand-over.
+    pub const BOOT_IDLE: u32 = 0x203F_FF10;
 }
 
-/// [`backup::RESET_CAUSE`] value of a software reset (anything else: power-on).
+/// [`backup::RESET_CAUSE`] value of a software reset (`SYSRESETREQ` by either program).
 pub const RESET_SOFTWARE: u32 = 0x5E5E_7001;
+/// [`backup::RESET_CAUSE`] value of a watchdog reset: written by the watchdog's NMI (its first
+/// time-out), which plays the G4's `RCC_CSR.IWDGRSTF`: set by the hardware path that resets,
+/// kept across the reset, read by both programs, cleared by the application. Anything else
+/// (zeroed RAM after a power cut) is a power-on reset.
+pub const RESET_WATCHDOG: u32 = 0x5E5E_7002;
+
+/// The reset cause the backup word holds (not cleared).
+pub fn reset_cause() -> tessera_firmware::hw::ResetCause {
+    use tessera_firmware::hw::ResetCause;
+    match read(backup::RESET_CAUSE) {
+        RESET_SOFTWARE => ResetCause::Software,
+        RESET_WATCHDOG => ResetCause::Watchdog,
+        _ => ResetCause::PowerOn,
+    }
+}
+
+/// Starts (or re-times) the watchdog: 50 ms from the last feed to the reset. A started
+/// watchdog is never stopped, except by [`power_down`].
+pub fn start_watchdog() {
+    write(watchdog::LOCK, watchdog::UNLOCK);
+    write(watchdog::LOAD, watchdog::HALF_TIMEOUT_CLOCKS);
+    write(watchdog::INTCLR, 1);
+    write(watchdog::CONTROL, watchdog::INT_AND_RESET);
+    write(watchdog::LOCK, 0);
+}
+
+/// Reloads the watchdog.
+pub fn feed_watchdog() {
+    write(watchdog::LOCK, watchdog::UNLOCK);
+    write(watchdog::INTCLR, 1);
+    write(watchdog::LOCK, 0);
+}
+
+/// The watchdog NMI (first time-out): records the cause; the second time-out resets.
+pub fn on_watchdog_nmi() {
+    write(backup::RESET_CAUSE, RESET_WATCHDOG);
+}
+
+/// What a power cut leaves running: nothing. Masks interrupts, stops the watchdog and SysTick
+/// and sleeps until QEMU is killed (the harness kills it when it reads the `CUT` line), so
+/// that no reset can run code after the cut point.
+pub fn power_down() -> ! {
+    cortex_m::interrupt::disable();
+    write(watchdog::LOCK, watchdog::UNLOCK);
+    write(watchdog::CONTROL, 0);
+    write(0xE000_E010, 0);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
 
 /// Reads a device register or backup word.
 #[allow(unsafe_code)]
@@ -104,4 +182,21 @@ pub fn now_clocks() -> u32 {
 /// arithmetic would see as a jump.
 pub fn now_us() -> u32 {
     now_clocks() / (SYSCLK_HZ / 1_000_000)
+}
+
+/// A stalled program: interrupts masked, an endless loop (only the watchdog's NMI and reset
+/// still act). The harness's `H` record asks for it.
+pub fn stall() -> ! {
+    cortex_m::interrupt::disable();
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+/// `WFI`, adding the clocks spent asleep to `idle` (the busy-time meter of the boot path:
+/// with `-icount shift=0` a busy clock is 40 instructions, an idle one is waiting).
+pub fn sleep(idle: &mut u32) {
+    let t = now_clocks();
+    cortex_m::asm::wfi();
+    *idle = idle.wrapping_add(now_clocks().wrapping_sub(t));
 }

@@ -4,7 +4,7 @@
 #![no_main]
 
 use cortex_m_rt::{entry, exception};
-use tessera_bootchain_qemu::{app, boot_board::system_reset, link};
+use tessera_bootchain_qemu::{app, boot_board::system_reset, link, mps2};
 use tessera_protocol::FirmwareVersion;
 
 /// The version this build reports (the harness packs its image with the same version).
@@ -18,6 +18,14 @@ fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
 #[exception]
 fn SysTick() {
     app::on_systick();
+}
+
+// SAFETY (cortex-m-rt asks NMI handlers to be `unsafe`, as an NMI can interrupt a critical
+// section): the handler writes one backup word that no critical section protects.
+#[exception]
+#[allow(unsafe_code)]
+unsafe fn NonMaskableInt() {
+    mps2::on_watchdog_nmi();
 }
 
 #[unsafe(no_mangle)]
