@@ -1,8 +1,10 @@
 //! The application: [`Positioner`] on the mock CAN and the flash model, started by the
-//! bootloader. Its first instructions check the hand-over as the CPU sees it (`VTOR`, `MSP`,
-//! the reset vector, no enabled or pending interrupt, SysTick stopped) and announce the
-//! version compiled into this binary, so the harness knows which code runs, not only which
-//! header the slot holds (`identify` reports the header's version).
+//! bootloader. Its first instruction ([`entry_probe`], before the runtime touches RAM or the
+//! stack) records `MSP`, `PRIMASK` and the clock; `main` then checks the hand-over as the CPU
+//! saw it (`VTOR`, `MSP` = word 0 of the table `VTOR` points at, the reset vector there = this
+//! binary's, no enabled or pending interrupt, SysTick stopped) and announces the version
+//! compiled into this binary, so the harness knows which code runs, not only which header the
+//! slot holds (`identify` reports the header's version).
 
 use core::sync::atomic::{AtomicBool, Ordering};
 
@@ -36,7 +38,7 @@ pub fn on_systick() {
 pub struct Handover {
     /// `SCB.VTOR`.
     pub vtor: u32,
-    /// `MSP` on entry to `main`.
+    /// `MSP` at the first instruction of the reset handler.
     pub msp: u32,
     /// Word 0 of the table `VTOR` points at (initial stack pointer).
     pub table_sp: u32,
@@ -50,12 +52,14 @@ pub struct Handover {
     pub nvic_pending: u32,
     /// `SYST.CSR` enable and interrupt bits, and `ICSR.PENDSTSET`.
     pub systick_live: bool,
-    /// `PRIMASK` was clear (interrupts enabled by the jump).
+    /// `PRIMASK` was clear at the first instruction (the jump re-enabled interrupts, with
+    /// nothing left that could fire).
     pub interrupts_enabled: bool,
 }
 
 impl Handover {
-    /// Reads the state; call first thing in `main`.
+    /// Reads the state; call first thing in `main` (`MSP` and `PRIMASK` come from the
+    /// probe's backup words).
     #[allow(unsafe_code)]
     pub fn read() -> Self {
         unsafe extern "C" {
@@ -83,14 +87,14 @@ impl Handover {
         };
         Self {
             vtor,
-            msp: cortex_m::register::msp::read(),
+            msp: mps2::read(backup::ENTRY_MSP),
             table_sp,
             table_reset,
             own_reset: Reset as *const () as u32,
             nvic_enabled: en,
             nvic_pending: pend,
             systick_live: csr & 0b11 != 0 || icsr & (1 << 26) != 0,
-            interrupts_enabled: cortex_m::register::primask::read().is_inactive(),
+            interrupts_enabled: mps2::read(backup::ENTRY_PRIMASK) & 1 == 0,
         }
     }
 
@@ -103,8 +107,8 @@ impl Handover {
             Some("reset vector at VTOR is not this binary's reset handler")
         } else if !(APPLICATION_VECTOR_TABLE..slot_end).contains(&(self.own_reset & !1)) {
             Some("reset handler outside the application slot")
-        } else if self.msp > self.table_sp || self.table_sp - self.msp > 1024 {
-            Some("MSP is not just below the application's initial stack pointer")
+        } else if self.msp != self.table_sp {
+            Some("MSP at the reset handler is not word 0 of the application's vector table")
         } else if self.nvic_enabled != 0 || self.nvic_pending != 0 {
             Some("an NVIC line is still enabled or pending")
         } else if self.systick_live {
@@ -115,6 +119,38 @@ impl Handover {
             None
         }
     }
+}
+
+/// Defines the application's `__pre_init` (cortex-m-rt calls it first thing in the reset
+/// handler, before RAM is initialised, with `MSP` still the value the jump loaded): stores
+/// `MSP`, `PRIMASK` and the dual timer's `VALUE` in backup words, in assembly, since no Rust
+/// may run before RAM is initialised. Only the application binaries invoke it.
+#[macro_export]
+macro_rules! entry_probe {
+    () => {
+        core::arch::global_asm!(
+            ".section .text.__pre_init,\"ax\",%progbits",
+            ".global __pre_init",
+            ".type __pre_init,%function",
+            ".thumb_func",
+            "__pre_init:",
+            "mrs r0, MSP",
+            "ldr r1, ={msp}",
+            "str r0, [r1]",
+            "mrs r0, PRIMASK",
+            "ldr r1, ={primask}",
+            "str r0, [r1]",
+            "ldr r0, ={value}",
+            "ldr r0, [r0]",
+            "ldr r1, ={timer}",
+            "str r0, [r1]",
+            "bx lr",
+            msp = const $crate::mps2::backup::ENTRY_MSP,
+            primask = const $crate::mps2::backup::ENTRY_PRIMASK,
+            value = const $crate::mps2::dualtimer::VALUE,
+            timer = const $crate::mps2::backup::ENTRY_TIMER,
+        );
+    };
 }
 
 /// The application's board.
@@ -194,7 +230,7 @@ impl Flash for AppBoard {
 
 /// The application's `main`: checks the hand-over, announces `version`, runs the positioner.
 pub fn run(version: FirmwareVersion) -> ! {
-    let entry_clocks = mps2::now_clocks();
+    let entry_clocks = u32::MAX - mps2::read(backup::ENTRY_TIMER);
     let h = Handover::read();
     // Re-time the watchdog the bootloader started (as board-g4 re-times the IWDG).
     mps2::start_watchdog();

@@ -13,6 +13,7 @@ pub mod flash;
 #[path = "../../../../board-g4/src/handover.rs"]
 pub mod handover;
 pub mod link;
+pub mod mailbox;
 pub mod mps2;
 
 /// The interrupt vectors after the 16 exceptions: the AN386's 32 lines (QEMU `mps2.c`

@@ -1,44 +1,31 @@
-//! The mock CAN peripheral: CAN frames as fixed records over UART0, whose QEMU chardev is a
-//! Unix socket the harness holds. QEMU hands the UART one byte at a time and only when its
-//! receive buffer is empty, so nothing is lost: when the ring below is full the interrupt
-//! stops reading and the bytes wait in QEMU (the harness's writes block), as frames would
-//! wait in a CAN controller's FIFO, except that none overflows.
+//! The mock CAN peripheral. To the node (host frames, and the harness's controls): a ring of
+//! 16-byte records in the PSRAM beyond the flash map ([`MAILBOX`]), which the harness writes
+//! through the same shared file, plus a doorbell byte on UART0 whose receive interrupt wakes
+//! the node, as a CAN controller's receive interrupt would. From the node (its frames, and text
+//! lines for the harness): records on UART0's transmit side, whose QEMU chardev is a Unix
+//! socket the harness holds. The ring gives flow control without loss: the harness waits when
+//! it is full, as frames would wait in a CAN controller's FIFO, except that none overflows.
+//! (One byte per QEMU main-loop turn, the UART alone carried a chunk stream at ~2 KB/s.)
 //!
-//! Records (all integers little-endian):
+//! Ring: word 0 `head` (records written, by the harness), word 1 `tail` (records taken, by the
+//! node), word 2 doorbells taken (by the node), then `SLOTS` slots from byte 16 (`mailbox.rs`). A slot, integers little-endian:
 //!
-//! | first byte | then | direction | meaning |
-//! |---|---|---|---|
-//! | `C` | id (4), length (1), data (8, zero padded) | both | one CAN frame |
-//! | `X` | kind (1: 0 erase, 1 program), first page (2), page count (2), n (4) | to the MCU | cut the power before the `n`-th (from 0) such flash operation in those pages |
-//! | `H` | nothing | to the MCU | stall the running program (interrupts masked, endless loop): the watchdog's case |
-//! | `T` | length (1), UTF-8 text | from the MCU | a line for the harness (boot checks, measurements) |
+//! | byte 0 | 1 | 2-3 | 4-7 | 8-15 | meaning |
+//! |---|---|---|---|---|---|
+//! | `C` | length | 0 | CAN id | data (zero padded) | one CAN frame for the node |
+//! | `X` | 0 erase, 1 program | 0 | first page (16 bits), page count (16 bits) | n (4 bytes) | cut the power before the `n`-th (from 0) such flash operation in those pages |
+//! | `H` | 0 | 0 | 0 | 0 | stall the running program (interrupts masked, endless loop): the watchdog's case |
+//!
+//! From the node, on UART0: `C`, id (4), length (1), data (8, zero padded): a CAN frame;
+//! `T`, length (1), UTF-8 text: a line for the harness (boot checks, measurements, `CUT`).
 
-use core::cell::RefCell;
 use core::fmt;
 
-use critical_section::Mutex;
 use tessera_protocol::Frame;
 
 use crate::flash::{CutPoint, OpKind};
+use crate::mailbox::{DOORBELLS, HEAD, MAILBOX, SLOT_BYTES, SLOTS, SLOTS_OFFSET, TAIL};
 use crate::mps2::{self, uart0};
-
-/// Bytes of a `C` record.
-pub const FRAME_RECORD: usize = 14;
-/// Bytes of an `X` record.
-pub const CUT_RECORD: usize = 10;
-
-/// Receive ring between the interrupt and the main loop.
-struct Ring {
-    buf: [u8; 512],
-    head: usize,
-    len: usize,
-}
-
-static RX: Mutex<RefCell<Ring>> = Mutex::new(RefCell::new(Ring {
-    buf: [0; 512],
-    head: 0,
-    len: 0,
-}));
 
 /// A record from the harness.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,7 +38,7 @@ pub enum Record {
     Hang,
 }
 
-/// Enables UART0 (receive interrupt included) and its NVIC line.
+/// Enables UART0 (the doorbell's receive interrupt included) and its NVIC line.
 pub fn init() {
     mps2::write(uart0::BAUDDIV, 16);
     mps2::write(uart0::CTRL, uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN);
@@ -60,8 +47,8 @@ pub fn init() {
 
 #[allow(unsafe_code)]
 fn enable_irq() {
-    // SAFETY: the handler (`on_rx_interrupt`) only touches the ring through a critical section,
-    // so unmasking it cannot break a critical section of the main loop.
+    // SAFETY: the handler (`on_rx_interrupt`) only reads UART registers, so unmasking it cannot
+    // break a critical section of the main loop.
     unsafe { cortex_m::peripheral::NVIC::unmask(Irq(uart0::RX_IRQ)) };
 }
 
@@ -84,122 +71,73 @@ unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
     }
 }
 
-/// The UART0 receive interrupt: moves bytes into the ring until it is full.
+/// The UART0 receive interrupt: takes the doorbell byte(s); the wake-up is the point (the
+/// main loop then reads the ring).
 pub fn on_rx_interrupt() {
-    critical_section::with(|cs| {
-        let mut r = RX.borrow_ref_mut(cs);
-        while mps2::read(uart0::STATE) & uart0::RX_FULL != 0 {
-            if r.len == r.buf.len() {
-                // Full: stop taking bytes; `poll` re-enables the interrupt when it made room.
-                mps2::write(uart0::CTRL, uart0::TX_EN | uart0::RX_EN);
-                break;
-            }
-            let at = (r.head + r.len) % r.buf.len();
-            if let Some(b) = r.buf.get_mut(at) {
-                *b = mps2::read(uart0::DATA) as u8;
-            }
-            r.len += 1;
-        }
-        mps2::write(uart0::INTCLEAR, uart0::RX_INT);
-    });
-}
-
-/// The main loop's half: assembles records from the ring.
-pub struct Link {
-    rec: [u8; FRAME_RECORD],
-    have: usize,
-}
-
-impl Default for Link {
-    fn default() -> Self {
-        Self::new()
+    while mps2::read(uart0::STATE) & uart0::RX_FULL != 0 {
+        let _ = mps2::read(uart0::DATA);
+        let taken = mps2::read(MAILBOX + DOORBELLS);
+        mps2::write(MAILBOX + DOORBELLS, taken.wrapping_add(1));
     }
+    mps2::write(uart0::INTCLEAR, uart0::RX_INT);
 }
+
+/// The main loop's side of the ring.
+#[derive(Debug, Default)]
+pub struct Link;
 
 impl Link {
-    /// No partial record.
+    /// The reader.
     pub const fn new() -> Self {
-        Self {
-            rec: [0; FRAME_RECORD],
-            have: 0,
-        }
+        Self
     }
 
-    fn pop(&mut self) -> Option<u8> {
-        critical_section::with(|cs| {
-            let mut r = RX.borrow_ref_mut(cs);
-            if r.len == 0 {
+    /// The next record the harness wrote, if any. A slot of unknown kind is skipped (and
+    /// reported as text).
+    pub fn poll(&mut self) -> Option<Record> {
+        loop {
+            let head = mps2::read(MAILBOX + HEAD);
+            let tail = mps2::read(MAILBOX + TAIL);
+            if head == tail {
                 return None;
             }
-            let b = r.buf.get(r.head).copied();
-            r.head = (r.head + 1) % r.buf.len();
-            r.len -= 1;
-            if r.len == r.buf.len() - 1 {
-                mps2::write(uart0::CTRL, uart0::TX_EN | uart0::RX_EN | uart0::RX_INT_EN);
+            let at = MAILBOX + SLOTS_OFFSET + (tail % SLOTS) * SLOT_BYTES;
+            let words = [
+                mps2::read(at),
+                mps2::read(at + 4),
+                mps2::read(at + 8),
+                mps2::read(at + 12),
+            ];
+            mps2::write(MAILBOX + TAIL, tail.wrapping_add(1));
+            match decode(words) {
+                Some(r) => return Some(r),
+                None => say(format_args!("link: malformed slot {words:08x?} skipped")),
             }
-            b
-        })
-    }
-
-    /// The next complete record, if the ring holds one. An unknown leading byte is skipped
-    /// (reported once per byte as text).
-    pub fn poll(&mut self) -> Option<Record> {
-        while let Some(b) = self.pop() {
-            if let Some(slot) = self.rec.get_mut(self.have) {
-                *slot = b;
-            }
-            self.have += 1;
-            let need = match self.rec[0] {
-                b'C' => FRAME_RECORD,
-                b'X' => CUT_RECORD,
-                b'H' => 1,
-                other => {
-                    self.have = 0;
-                    say(format_args!(
-                        "link: unknown record byte {other:#04x} skipped"
-                    ));
-                    continue;
-                }
-            };
-            if self.have < need {
-                continue;
-            }
-            self.have = 0;
-            if let Some(r) = decode(&self.rec) {
-                return Some(r);
-            }
-            say(format_args!("link: malformed record skipped"));
         }
-        None
     }
 }
 
-fn le16(b: &[u8], at: usize) -> u16 {
-    u16::from_le_bytes([b[at], b[at + 1]])
-}
-
-fn le32(b: &[u8], at: usize) -> u32 {
-    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
-}
-
-fn decode(rec: &[u8; FRAME_RECORD]) -> Option<Record> {
-    match rec[0] {
+fn decode(w: [u32; 4]) -> Option<Record> {
+    let [kind, arg, ..] = w[0].to_le_bytes();
+    match kind {
         b'C' => {
-            let len = usize::from(rec[5]);
-            let data = rec.get(6..6 + len)?;
-            Frame::new(le32(rec, 1), data).ok().map(Record::Frame)
+            let mut data = [0u8; 8];
+            data[..4].copy_from_slice(&w[2].to_le_bytes());
+            data[4..].copy_from_slice(&w[3].to_le_bytes());
+            let len = usize::from(arg);
+            Frame::new(w[1], data.get(..len)?).ok().map(Record::Frame)
         }
         b'X' => {
-            let kind = match rec[1] {
+            let kind = match arg {
                 0 => OpKind::Erase,
                 1 => OpKind::Program,
                 _ => return None,
             };
             Some(Record::Cut(CutPoint {
                 kind,
-                first_page: le16(rec, 2),
-                pages: le16(rec, 4),
-                nth: le32(rec, 6),
+                first_page: (w[1] & 0xFFFF) as u16,
+                pages: (w[1] >> 16) as u16,
+                nth: w[2],
             }))
         }
         b'H' => Some(Record::Hang),

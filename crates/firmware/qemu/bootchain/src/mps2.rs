@@ -95,6 +95,12 @@ pub mod backup {
     pub const BOOT_HANDOVER: u32 = 0x203F_FF0C;
     /// Clocks the bootloader spent asleep (`WFI`) before the hand-over.
     pub const BOOT_IDLE: u32 = 0x203F_FF10;
+    /// `MSP` at the application's first instruction (its `__pre_init`, see `app::entry_probe`).
+    pub const ENTRY_MSP: u32 = 0x203F_FF14;
+    /// `PRIMASK` at the application's first instruction.
+    pub const ENTRY_PRIMASK: u32 = 0x203F_FF18;
+    /// The dual timer's `VALUE` at the application's first instruction.
+    pub const ENTRY_TIMER: u32 = 0x203F_FF1C;
 }
 
 /// [`backup::RESET_CAUSE`] value of a software reset (`SYSRESETREQ` by either program).
@@ -153,8 +159,9 @@ pub fn power_down() -> ! {
 /// Reads a device register or backup word.
 #[allow(unsafe_code)]
 pub fn read(addr: u32) -> u32 {
-    // SAFETY: every caller passes one of the constants above: an aligned, always-mapped
-    // device register of the AN386 image or a RAM word no linker section covers.
+    // SAFETY: every caller passes one of the constants above or a word of the mock CAN's ring
+    // (`mailbox.rs`): an aligned, always-mapped device register of the AN386 image, or a RAM
+    // or PSRAM word that no linker section covers.
     unsafe { read_volatile(addr as *const u32) }
 }
 
@@ -177,11 +184,26 @@ pub fn now_clocks() -> u32 {
     u32::MAX - read(dualtimer::VALUE)
 }
 
-/// Microseconds since [`start_clock`]. ASSUMPTION: runs are shorter than 2^32 clocks (171 s of
-/// virtual time); past that the microsecond value wraps early, which the firmware's wrapping
-/// arithmetic would see as a jump.
+/// The microsecond clock extended past the counter's wrap: (last counter reading,
+/// microseconds so far, clocks not yet a whole microsecond).
+static EXTENDED: critical_section::Mutex<core::cell::Cell<(u32, u32, u32)>> =
+    critical_section::Mutex::new(core::cell::Cell::new((0, 0, 0)));
+
+/// Microseconds since [`start_clock`], wrapping at 2^32 as the firmware's clock contract says
+/// (the 32-bit counter itself wraps after 171 s of virtual time). Each call adds the clocks
+/// since the previous one, so it must be called at least every 171 s: both programs call it
+/// on every wake-up ([`sleep`]) and every control tick.
 pub fn now_us() -> u32 {
-    now_clocks() / (SYSCLK_HZ / 1_000_000)
+    const PER_US: u32 = SYSCLK_HZ / 1_000_000;
+    critical_section::with(|cs| {
+        let cell = EXTENDED.borrow(cs);
+        let (last, us, rest) = cell.get();
+        let now = now_clocks();
+        let clocks = now.wrapping_sub(last) + rest;
+        let us = us.wrapping_add(clocks / PER_US);
+        cell.set((now, us, clocks % PER_US));
+        us
+    })
 }
 
 /// A stalled program: interrupts masked, an endless loop (only the watchdog's NMI and reset
@@ -199,4 +221,5 @@ pub fn sleep(idle: &mut u32) {
     let t = now_clocks();
     cortex_m::asm::wfi();
     *idle = idle.wrapping_add(now_clocks().wrapping_sub(t));
+    let _ = now_us();
 }

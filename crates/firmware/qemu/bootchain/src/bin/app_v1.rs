@@ -10,6 +10,8 @@ use tessera_protocol::FirmwareVersion;
 /// The version this build reports (the harness packs its image with the same version).
 const VERSION: FirmwareVersion = FirmwareVersion::new(1, 0, 0);
 
+tessera_bootchain_qemu::entry_probe!();
+
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     system_reset(false)
