@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use tessera_firmware::boot::status::{Activity, BootRecord, ImageStamp, StatusLog};
+use tessera_firmware::boot::status::{BootRecord, ImageStamp, StatusLog};
 use tessera_firmware::flash::{Flash, FlashError};
 use tessera_firmware::layout::{
     self, APPLICATION, APPLICATION_IMAGE_MAX, APPLICATION_IMAGE_OFFSET, APPLICATION_VECTOR_TABLE,
@@ -36,9 +36,10 @@ impl FlashFile {
         }
     }
 
-    /// The factory state: `boot` in the bootloader pages, `app` (a packed image) in the slot
-    /// and stamped in the boot status, `node` in the configuration log.
-    pub fn factory(boot: &[u8], app: &[u8], node: NodeId) -> Result<Self, Failure> {
+    /// A board as it leaves the factory programmer: `boot` in the bootloader pages and `node`
+    /// in the configuration log (commissioning), no application: the bootloader waits in
+    /// update mode for its first image.
+    pub fn factory(boot: &[u8], node: NodeId) -> Result<Self, Failure> {
         if boot.len() > BOOTLOADER.len_bytes() as usize {
             return Err(Failure::new(format!(
                 "bootloader binary is {} B, its pages hold {}",
@@ -48,8 +49,6 @@ impl FlashFile {
         }
         let mut f = Self::erased();
         f.bytes[..boot.len()].copy_from_slice(boot);
-        let at = (APPLICATION.start_offset() + APPLICATION_IMAGE_OFFSET) as usize;
-        f.bytes[at..at + app.len()].copy_from_slice(app);
         let flash_err = |e: FlashError| Failure::new(format!("factory flash: {e:?}"));
         let mut log = RecordLog::open(&mut f, layout::CONFIG_LOG, layout::CONFIG_FRAME as u16, 1)
             .map_err(flash_err)?;
@@ -59,14 +58,6 @@ impl FlashFile {
             &[node.module(), node.board(), node.positioner()],
         )
         .map_err(|e| Failure::new(format!("factory node id: {e:?}")))?;
-        let mut status = StatusLog::open(&mut f).map_err(flash_err)?;
-        let record = BootRecord {
-            app: Some(stamp_of(app)),
-            activity: Activity::None,
-        };
-        status
-            .write(&mut f, &record)
-            .map_err(|e| Failure::new(format!("factory boot status: {e:?}")))?;
         Ok(f)
     }
 
@@ -83,16 +74,12 @@ impl FlashFile {
 
     /// Reads the flash map back from the file.
     pub fn load(path: &Path) -> Result<Self, Failure> {
-        let mut bytes =
-            std::fs::read(path).map_err(|e| Failure::new(format!("{}: {e}", path.display())))?;
-        if bytes.len() < FLASH_SIZE as usize {
-            return Err(Failure::new(format!(
-                "{} holds {} B, less than the flash map",
-                path.display(),
-                bytes.len()
-            )));
-        }
-        bytes.truncate(FLASH_SIZE as usize);
+        use std::io::Read;
+        let io = |e: std::io::Error| Failure::new(format!("{}: {e}", path.display()));
+        let mut bytes = vec![0u8; FLASH_SIZE as usize];
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_exact(&mut bytes))
+            .map_err(io)?;
         Ok(Self { bytes })
     }
 

@@ -259,6 +259,20 @@ impl Machine {
         }
     }
 
+    /// The first line from index `from` of [`Self::lines`] on that starts with `prefix`,
+    /// waiting up to `timeout` if none has come yet (a line another loop already took counts).
+    pub fn wait_line_from(
+        &mut self,
+        prefix: &str,
+        from: usize,
+        timeout: Duration,
+    ) -> Result<String, Failure> {
+        match self.lines.iter().skip(from).find(|l| l.starts_with(prefix)) {
+            Some(l) => Ok(l.clone()),
+            None => self.wait_line(prefix, timeout),
+        }
+    }
+
     /// Like [`Self::wait_line`], but `None` when no such line came (or the link closed).
     pub fn poll_line(&mut self, prefix: &str, timeout: Duration) -> Option<String> {
         let deadline = Instant::now() + timeout;

@@ -53,7 +53,7 @@ pub enum UpdateEnd {
     /// The driver finished: the node's outcome and the counters.
     Finished(NodeOutcome, UpdateReport),
     /// The armed power cut was reached (the guest said `CUT ...`).
-    Cut(String),
+    Cut,
 }
 
 /// Runs a whole broadcast update (to `Address::Segment`) of `image` with `node` expected to
@@ -113,7 +113,7 @@ pub fn broadcast_update(
                         d.on_frame(&f, now(()));
                     }
                 }
-                Some(Event::Line(l)) if l.starts_with("CUT") => return Ok(UpdateEnd::Cut(l)),
+                Some(Event::Line(l)) if l.starts_with("CUT") => return Ok(UpdateEnd::Cut),
                 Some(Event::Line(_)) => {}
                 Some(Event::Closed) => return Err(m.failure("link closed during update".into())),
                 None => break,

@@ -1,8 +1,10 @@
 //! The scenario, in order, each step on the flash file the previous one left:
 //!
-//! 1. cold boot of the factory flash (bootloader + `app_v1` stamped): the boot window, the
-//!    jump (registers checked against the packed image), version 1.0.0 over the link and by
-//!    `identify`, the boot path's meter;
+//! 0. a bare board from the factory (bootloader and node id, no application): the bootloader
+//!    waits in update mode; a broadcast update installs `app_v1` (every page copied);
+//! 1. cold boot: the boot window, the jump (registers checked against the packed image),
+//!    version 1.0.0 over the link and by `identify`, the boot path's meter; the flash is then
+//!    kept as the power cuts' starting point;
 //! 2. a broadcast update to `app_v2` from the running application (the driver reboots it into
 //!    the bootloader), verified, installed and booted; 2.0.0 reported by the new code; the
 //!    slot and the boot status read back from the file;
@@ -12,7 +14,7 @@
 //! 5. a stalled application: the watchdog resets the MCU, the bootloader sees the watchdog
 //!    reset and starts the application, which comes up braked with the watchdog flag and
 //!    stays running;
-//! 6. power cuts (see [`crate::scenario::cuts`]).
+//! 6. power cuts from the flash of step 1 (see [`crate::scenario::cuts`]).
 
 mod cuts;
 mod meter;
@@ -20,8 +22,8 @@ mod meter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use tessera_firmware::boot::NodeOutcome;
 use tessera_firmware::boot::status::Activity;
+use tessera_firmware::boot::{NodeOutcome, UpdateReport};
 use tessera_firmware::layout::APPLICATION_VECTOR_TABLE;
 use tessera_protocol::{FirmwareVersion, NodeId, Reply, ReplyCode, Request, Status};
 
@@ -48,11 +50,11 @@ pub struct Bench {
     v1: Vec<u8>,
     v2: Vec<u8>,
     node: NodeId,
-    factory: FlashFile,
+    bare: FlashFile,
 }
 
 impl Bench {
-    /// Reads the binaries, packs the images, builds the factory flash.
+    /// Reads the binaries, packs the images, builds the bare board's flash.
     pub fn new(bins: &Path, work: &Path, qemu: &Path) -> Result<Self, Failure> {
         let read = |name: &str| {
             let p = bins.join(name);
@@ -70,7 +72,7 @@ impl Bench {
         let v1 = flash_file::pack(&v1_body, V1)?;
         let v2 = flash_file::pack(&v2_body, V2)?;
         let node = NodeId::new(3, 1, 17).map_err(|e| Failure::new(format!("node id: {e:?}")))?;
-        let factory = FlashFile::factory(&boot, &v1, node)?;
+        let bare = FlashFile::factory(&boot, node)?;
         let alias = work.join("boot-alias.bin");
         std::fs::write(&alias, &boot)
             .map_err(|e| Failure::new(format!("{}: {e}", alias.display())))?;
@@ -87,7 +89,7 @@ impl Bench {
             v1,
             v2,
             node,
-            factory,
+            bare,
         })
     }
 
@@ -121,19 +123,37 @@ pub fn run_all(b: &Bench) -> Result<(), Failure> {
         b.node
     );
     let t = Instant::now();
-    b.factory.save(&b.flash_path())?;
+    b.bare.save(&b.flash_path())?;
+    let mut m = b.power_on("bare board")?;
+    let first = first_install(b, &mut m)?;
+    m.power_cut();
+    check_file(b, V1)?;
+    pass(
+        "bare board",
+        t,
+        &format!("update mode, {V1} installed and booted"),
+    );
+
+    let t = Instant::now();
     let mut m = b.power_on("cold boot")?;
     let cold = cold_boot(b, &mut m)?;
+    m.power_cut();
+    let before_update = FlashFile::load(&b.flash_path())?;
     pass("cold boot", t, &format!("{V1} running, jump checked"));
 
     let t = Instant::now();
-    let marks = update_to_v2(b, &mut m)?;
+    let mut m = b.power_on("update")?;
+    expect_version(b, &mut m, V1)?;
+    let (marks, report) = update_to_v2(b, &mut m)?;
     m.power_cut();
     check_file(b, V2)?;
     pass(
         "broadcast update",
         t,
-        &format!("{V1} -> {V2}, booted by the new code"),
+        &format!(
+            "{V1} -> {V2} from the application, booted by the new code ({} chunk frames, {} requests)",
+            report.chunk_frames, report.requests
+        ),
     );
 
     let t = Instant::now();
@@ -159,14 +179,20 @@ pub fn run_all(b: &Bench) -> Result<(), Failure> {
     );
 
     let t = Instant::now();
-    let cut_count = cuts::run(b, &marks)?;
+    let cut_count = cuts::run(b, &before_update, &marks)?;
     pass(
         "power cuts",
         t,
         &format!("{cut_count} cut points, each old or new"),
     );
 
-    meter::print(&cold, &marks, b.v2.len());
+    meter::print(
+        &cold,
+        &[
+            ("first install", &first, b.v1.len()),
+            ("update", &marks, b.v2.len()),
+        ],
+    );
     Ok(())
 }
 
@@ -175,6 +201,21 @@ fn pass(name: &str, since: Instant, what: &str) {
         "PASS {name}: {what} ({:.1} s)",
         since.elapsed().as_secs_f64()
     );
+}
+
+/// Step 0: returns the bootloader's phase marks of the first install.
+fn first_install(b: &Bench, m: &mut Machine) -> Result<Vec<cuts::PhaseMark>, Failure> {
+    let boot = m.wait_line("boot: decided ", BOOT_TIMEOUT)?;
+    if !(boot.contains("Update") && boot.contains("app_ok false")) {
+        return Err(m.failure(format!("bare board decided '{boot}', not update mode")));
+    }
+    let (_, in_bootloader) = node::identify(m, b.node, 1)?;
+    if !in_bootloader {
+        return Err(m.failure("bare board: identify names the application".into()));
+    }
+    let (marks, _) = update(b, m, &b.v1, 4)?;
+    expect_version(b, m, V1)?;
+    Ok(marks)
 }
 
 /// Step 1: returns the meter line of the boot path.
@@ -246,14 +287,30 @@ fn word_after<'a>(line: &'a str, key: &str) -> Option<&'a str> {
     None
 }
 
-/// Step 2: returns the bootloader's phase marks of the update.
-fn update_to_v2(b: &Bench, m: &mut Machine) -> Result<Vec<cuts::PhaseMark>, Failure> {
-    let from = m.lines.len();
-    match node::broadcast_update(m, b.node, &b.v2, 5, 4)? {
-        UpdateEnd::Finished(NodeOutcome::Booted, _) => {}
-        other => return Err(m.failure(format!("update ended {other:?}"))),
-    }
+/// Step 2: returns the bootloader's phase marks of the update and the driver's counters.
+fn update_to_v2(
+    b: &Bench,
+    m: &mut Machine,
+) -> Result<(Vec<cuts::PhaseMark>, UpdateReport), Failure> {
+    let r = update(b, m, &b.v2, 5)?;
     expect_version(b, m, V2)?;
+    Ok(r)
+}
+
+/// A broadcast update of `image` that must end booted, with every update phase reported.
+fn update(
+    b: &Bench,
+    m: &mut Machine,
+    image: &[u8],
+    session: u8,
+) -> Result<(Vec<cuts::PhaseMark>, UpdateReport), Failure> {
+    let from = m.lines.len();
+    let report = match node::broadcast_update(m, b.node, image, session, 4)? {
+        UpdateEnd::Finished(NodeOutcome::Booted, r) => r,
+        other => return Err(m.failure(format!("update ended {other:?}"))),
+    };
+    // The install finishes after `boot_application` was acknowledged: wait for its end.
+    m.wait_line_from("phase Verified", from, BOOT_TIMEOUT)?;
     let marks: Vec<cuts::PhaseMark> = m.lines[from..]
         .iter()
         .filter_map(|l| cuts::PhaseMark::parse(l))
@@ -270,7 +327,7 @@ fn update_to_v2(b: &Bench, m: &mut Machine) -> Result<Vec<cuts::PhaseMark>, Fail
     if !wanted.iter().all(|w| names.contains(w)) {
         return Err(m.failure(format!("update phases {names:?}, expected {wanted:?}")));
     }
-    Ok(marks)
+    Ok((marks, report))
 }
 
 /// The file holds `version`'s image in the slot, stamped, with no activity.

@@ -6,9 +6,9 @@
 //! `poll` returns `StartApplication`, `BootBoard::start_application` jumps.
 //!
 //! Instrumentation for the harness (text lines over the mock CAN link): the reset decision,
-//! and at every change of the update phase the flash operations so far and the busy clocks
-//! since the clock started (elapsed minus asleep), from which the harness places its power
-//! cuts and measures the install.
+//! and at every change of the update phase the flash operations so far, the busy clocks since
+//! the clock started (elapsed minus asleep), and the frames handled and the clocks spent in
+//! `on_can_frame`, from which the harness places its power cuts and measures the install.
 #![no_std]
 #![no_main]
 
@@ -56,17 +56,30 @@ fn phase_name(p: Phase) -> &'static str {
     }
 }
 
+/// What the main loop measured so far.
+#[derive(Default)]
+struct Meter {
+    /// Clocks asleep.
+    idle: u32,
+    /// Frames handed to `on_can_frame`.
+    frames: u32,
+    /// Clocks spent inside `on_can_frame`.
+    frame_clocks: u32,
+}
+
 /// Reports a change of the update phase (once per variant, not per page).
-fn report_phase(last: &mut Phase, now: Phase, idle: u32) {
+fn report_phase(last: &mut Phase, now: Phase, m: &Meter) {
     if discriminant(last) == discriminant(&now) {
         return;
     }
     *last = now;
     link::say(format_args!(
-        "phase {} at ops {} busy {} clocks",
+        "phase {} at ops {} busy {} frames {} in {} clocks",
         phase_name(now),
         flash::counts(),
-        mps2::now_clocks().wrapping_sub(idle)
+        mps2::now_clocks().wrapping_sub(m.idle),
+        m.frames,
+        m.frame_clocks
     ));
 }
 
@@ -88,26 +101,33 @@ fn main() -> ! {
         mps2::reset_cause()
     ));
     let mut link = Link::new();
-    let mut idle = 0u32;
+    let mut m = Meter::default();
     let mut phase = boot.session.phase;
     loop {
         while let Some(r) = link.poll() {
             match r {
-                Record::Frame(f) => boot.on_can_frame(&mut board, &f),
+                Record::Frame(f) => {
+                    let t = mps2::now_clocks();
+                    boot.on_can_frame(&mut board, &f);
+                    m.frame_clocks = m
+                        .frame_clocks
+                        .wrapping_add(mps2::now_clocks().wrapping_sub(t));
+                    m.frames += 1;
+                }
                 Record::Cut(c) => flash::arm(c),
                 Record::Hang => mps2::stall(),
             }
-            report_phase(&mut phase, boot.session.phase, idle);
+            report_phase(&mut phase, boot.session.phase, &m);
             if board.reboot_due() {
                 system_reset(true);
             }
         }
         let action = boot.poll(&mut board);
-        report_phase(&mut phase, boot.session.phase, idle);
+        report_phase(&mut phase, boot.session.phase, &m);
         match action {
             BootAction::Busy => {}
-            BootAction::Sleep => mps2::sleep(&mut idle),
-            BootAction::StartApplication { .. } => board.start_application(idle),
+            BootAction::Sleep => mps2::sleep(&mut m.idle),
+            BootAction::StartApplication { .. } => board.start_application(m.idle),
         }
     }
 }

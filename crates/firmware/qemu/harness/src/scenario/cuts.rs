@@ -1,10 +1,10 @@
-//! Power cuts during an update from the factory state (1.0.0) to 2.0.0, at the boundaries the
-//! bootloader reported in the uncut update (its `phase ... at ops ...` lines count every erase
+//! Power cuts during an update from 1.0.0 to 2.0.0, from the flash the uncut update started
+//! from, at the boundaries the bootloader reported in that update (its `phase ... at ops ...` lines count every erase
 //! and program by region since its reset): in the pre-erase of the staging pages, in the
 //! middle of the chunk stream, in the `Installing` record, at the first erase of the slot, in
 //! the middle of the copy, in the stamp record, in the clean-up of the staging pages.
 //!
-//! Each run: power on the factory flash, `reboot_to_bootloader`, arm the cut (the counts start
+//! Each run: power on that flash, `reboot_to_bootloader`, arm the cut (the counts start
 //! there, from zero: checked), run the driver until the guest says `CUT`, kill QEMU, power on
 //! again. The node must end in an application, the old or the new, never neither: either it
 //! starts one by itself (boot window, or a resumed install), or it waits in update mode with
@@ -20,10 +20,12 @@ use tessera_protocol::{FirmwareVersion, ReplyCode, Request};
 
 use super::{BOOT_TIMEOUT, Bench, V1, V2, check_file, check_handover, pass};
 use crate::Failure;
+use crate::flash_file::FlashFile;
 use crate::machine::Machine;
 use crate::node::{self, UpdateEnd};
 
-/// One `phase NAME at ops app E/P status E/P staging E/P logs E/P busy N clocks` line.
+/// One `phase NAME at ops app E/P status E/P staging E/P logs E/P busy N frames F in C clocks`
+/// line.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PhaseMark {
     /// The phase entered.
@@ -36,6 +38,10 @@ pub struct PhaseMark {
     pub staging: (u32, u32),
     /// Busy clocks since the bootloader's clock started.
     pub busy: u32,
+    /// Frames handed to `on_can_frame` so far.
+    pub frames: u32,
+    /// Clocks spent in `on_can_frame` so far.
+    pub frame_clocks: u32,
 }
 
 impl PhaseMark {
@@ -54,6 +60,8 @@ impl PhaseMark {
             status: pair("status")?,
             staging: pair("staging")?,
             busy: node::field(line, "busy")?,
+            frames: node::field(line, "frames")?,
+            frame_clocks: node::field(line, "in")?,
         })
     }
 }
@@ -164,11 +172,11 @@ fn cut_points(marks: &[PhaseMark]) -> Result<Vec<Cut>, Failure> {
 }
 
 /// Runs every cut point; returns how many.
-pub fn run(b: &Bench, marks: &[PhaseMark]) -> Result<usize, Failure> {
+pub fn run(b: &Bench, start: &FlashFile, marks: &[PhaseMark]) -> Result<usize, Failure> {
     let cuts = cut_points(marks)?;
     for c in &cuts {
         let t = Instant::now();
-        let v = run_one(b, c)?;
+        let v = run_one(b, start, c)?;
         let kind = if c.program { "program" } else { "erase" };
         pass(
             &format!("cut at {}", c.name),
@@ -184,8 +192,8 @@ pub fn run(b: &Bench, marks: &[PhaseMark]) -> Result<usize, Failure> {
     Ok(cuts.len())
 }
 
-fn run_one(b: &Bench, c: &Cut) -> Result<FirmwareVersion, Failure> {
-    b.factory.save(&b.flash_path())?;
+fn run_one(b: &Bench, start: &FlashFile, c: &Cut) -> Result<FirmwareVersion, Failure> {
+    start.save(&b.flash_path())?;
     let mut m = b.power_on(c.name)?;
     super::expect_version(b, &mut m, V1)?;
     let (code, _) = node::request(&mut m, b.node, 9, Request::RebootToBootloader)?;
@@ -204,7 +212,7 @@ fn run_one(b: &Bench, c: &Cut) -> Result<FirmwareVersion, Failure> {
         )));
     }
     match node::broadcast_update(&mut m, b.node, &b.v2, 7, 4)? {
-        UpdateEnd::Cut(_) => {}
+        UpdateEnd::Cut => {}
         // The driver is done once the node verified and acknowledged `boot_application`; the
         // install runs after that.
         UpdateEnd::Finished(NodeOutcome::Booted, _) => {

@@ -14,14 +14,13 @@ fn instr(clocks: u32) -> u64 {
     u64::from(clocks) * NS_PER_CLOCK
 }
 
-fn busy_between(marks: &[PhaseMark], from: &str, to: &str) -> Option<u32> {
-    let at = |n: &str| marks.iter().find(|m| m.name == n).map(|m| m.busy);
-    Some(at(to)?.wrapping_sub(at(from)?))
+fn at<'a>(marks: &'a [PhaseMark], name: &str) -> Option<&'a PhaseMark> {
+    marks.iter().find(|m| m.name == name)
 }
 
-/// Prints the cold-boot meter (`meter: ...` line of the first boot) and the update's phases
-/// (`image_len` bytes installed).
-pub fn print(cold: &str, marks: &[PhaseMark], image_len: usize) {
+/// Prints the cold-boot meter (`meter: ...` line of a cold boot) and, for each named update,
+/// its phases (`image_len` bytes installed).
+pub fn print(cold: &str, updates: &[(&str, &[PhaseMark], usize)]) {
     let get = |k: &str| field(cold, k).unwrap_or(0);
     let (decision, handover, boot_idle) = (get("decision"), get("handover"), get("boot-idle"));
     let (entry, first_tick, app_idle) = (get("entry"), get("first-tick"), get("app-idle"));
@@ -42,43 +41,66 @@ pub fn print(cold: &str, marks: &[PhaseMark], image_len: usize) {
         instr(handover.wrapping_sub(boot_idle))
     );
     println!(
-        "    hand-over to the application's main (NVIC, SysTick, VTOR, MSP, runtime init) {}",
+        "    hand-over (UART, SysTick, NVIC off, VTOR, MSP, branch) to the application's first instruction {}",
         instr(entry.wrapping_sub(handover))
     );
     println!(
-        "    application main to its first tick done (checks, Positioner::boot, one on_tick) {}",
+        "    application reset handler to its first tick done (RAM init, checks, Positioner::boot, one on_tick) {}",
         instr(first_tick.wrapping_sub(entry).wrapping_sub(app_idle))
     );
+    for (name, marks, image_len) in updates {
+        print_update(name, marks, *image_len);
+    }
+}
+
+fn print_update(name: &str, marks: &[PhaseMark], image_len: usize) {
     let kb = image_len as f64 / 1024.0;
-    println!("meter: update of a {image_len} B image in the bootloader (busy instructions)");
+    let copied = at(marks, "Cleaning").map_or(0, |m| m.app.0);
+    println!(
+        "meter: {name}, {image_len} B image, {copied} slot pages rewritten (instructions in the bootloader)"
+    );
+    // Frame handling only (on_can_frame): the main loop's wake-ups in between are idle-time
+    // polls whose number depends on how fast the host feeds the stream.
+    if let (Some(r), Some(c)) = (at(marks, "Receiving"), at(marks, "Complete")) {
+        let (n, clocks) = (
+            c.frames - r.frames,
+            c.frame_clocks.wrapping_sub(r.frame_clocks),
+        );
+        let per = instr(clocks) as f64 / f64::from(n.max(1));
+        println!(
+            "  receive: {n} chunk frames, {} instructions in on_can_frame ({per:.0} per chunk, {:.0} per KB)",
+            instr(clocks),
+            instr(clocks) as f64 / kb
+        );
+    }
+    if let (Some(c), Some(i)) = (at(marks, "Complete"), at(marks, "Installing")) {
+        println!(
+            "  update_end (verify the staged image, record the install): {} instructions",
+            instr(i.frame_clocks.wrapping_sub(c.frame_clocks))
+        );
+    }
+    // Install and clean-up run in `poll` back to back (no sleep, no frame in between).
     let rows = [
         (
-            "receive (chunks programmed into staging)",
-            "Receiving",
-            "Complete",
-            true,
-        ),
-        (
-            "update_end (verify staged image, record)",
-            "Complete",
-            "Installing",
-            false,
-        ),
-        (
-            "install (copy into the slot, verify, stamp)",
+            "install (compare, copy, verify the slot, stamp)",
             "Installing",
             "Cleaning",
             true,
         ),
-        ("clean-up (erase staging)", "Cleaning", "Verified", false),
+        (
+            "clean-up (erase the staging pages)",
+            "Cleaning",
+            "Verified",
+            false,
+        ),
     ];
     for (what, from, to, per_kb) in rows {
-        if let Some(c) = busy_between(marks, from, to) {
-            let n = instr(c);
+        if let (Some(a), Some(b)) = (at(marks, from), at(marks, to)) {
+            let n = instr(b.busy.wrapping_sub(a.busy));
             if per_kb {
-                println!("  {what}: {n} ({:.0} per KB)", n as f64 / kb);
+                println!("  {what}: {n} instructions ({:.0} per KB)", n as f64 / kb);
             } else {
-                println!("  {what}: {n}");
+                println!("  {what}: {n} instructions");
             }
         }
     }
