@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Builds the Cortex-M4 harness, runs the scenario checks under QEMU (mps2-an386, -icount
-# shift=0) and prints instructions per control tick, code size and RAM.
+# shift=0) and prints instructions per control tick, code size and RAM; then builds the boot
+# chain (bootloader, app_v1, app_v2 of bootchain/) and runs its scenario with the host harness
+# (harness/: cold boot, broadcast update, power cuts, bad image, watchdog; docs/bootchain.md).
 # Exit status: 0 = all checks passed (or SKIPPED), non-zero = a check failed or the build broke.
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -34,4 +36,28 @@ if [ -n "$size_tool" ]; then
         END {printf "  flash %d bytes (%.1f KB, goal <= 48 KB); static RAM %d bytes (+ stack, see above)\n", flash, flash/1024, ram}'
 else
     echo "application footprint: no arm-none-eabi-size (apt-get install -y binutils-arm-none-eabi)"
+fi
+
+# The boot chain: the real bootloader and two application builds, driven by the host harness.
+objcopy="$(command -v arm-none-eabi-objcopy || command -v llvm-objcopy || command -v rust-objcopy || true)"
+if [ -z "$objcopy" ]; then
+    echo "SKIPPED boot chain on QEMU: no objcopy (apt-get install -y binutils-arm-none-eabi)"
+    exit 0
+fi
+echo "boot chain on QEMU (bootloader + app_v1/app_v2, mock CAN, file-backed flash):"
+cargo build --profile bootchain -p tessera-bootchain-qemu --bins || { echo "boot chain: build failed"; exit 2; }
+host="$(rustc -vV | sed -n 's/^host: //p')"
+cargo build --profile harness -p tessera-bootchain-harness --target "$host" || { echo "boot chain harness: build failed"; exit 2; }
+chain="$CARGO_TARGET_DIR/bootchain-run"
+mkdir -p "$chain/bins"
+for b in boot app_v1 app_v2; do
+    "$objcopy" -O binary "$CARGO_TARGET_DIR/thumbv7em-none-eabihf/bootchain/$b" "$chain/bins/$b.bin" \
+        || { echo "boot chain: objcopy of $b failed"; exit 2; }
+done
+timeout 240 "$CARGO_TARGET_DIR/$host/harness/tessera-bootchain-harness" \
+    --bins "$chain/bins" --work "$chain/work" --qemu "$(command -v qemu-system-arm)"
+rc=$?
+if [ $rc -ne 0 ]; then
+    echo "boot chain on QEMU: FAILED (exit $rc)"
+    exit 1
 fi
