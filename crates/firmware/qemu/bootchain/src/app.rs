@@ -263,13 +263,15 @@ pub fn run(version: FirmwareVersion) -> ! {
         reboot: false,
     };
     let mut p = Positioner::new(Config::default());
+    let t = mps2::now_clocks();
     p.boot(&mut board);
+    let positioner_boot = mps2::now_clocks().wrapping_sub(t);
     link::say(format_args!(
         "app: reset {reset:?} status {:#010x}",
         p.status().0
     ));
     start_tick(&mut cp.SYST);
-    main_loop(&mut p, &mut board, entry_clocks)
+    main_loop(&mut p, &mut board, (entry_clocks, positioner_boot))
 }
 
 fn start_tick(syst: &mut SYST) {
@@ -280,7 +282,8 @@ fn start_tick(syst: &mut SYST) {
     syst.enable_counter();
 }
 
-fn main_loop(p: &mut Positioner, board: &mut AppBoard, entry_clocks: u32) -> ! {
+/// `meter` = (clock at the first instruction, clocks of `Positioner::boot`).
+fn main_loop(p: &mut Positioner, board: &mut AppBoard, meter: (u32, u32)) -> ! {
     let mut link = Link::new();
     let mut first_tick = true;
     let mut idle = 0u32;
@@ -296,10 +299,11 @@ fn main_loop(p: &mut Positioner, board: &mut AppBoard, entry_clocks: u32) -> ! {
             }
         }
         if TICK.swap(false, Ordering::Acquire) {
+            let t = mps2::now_clocks();
             p.on_tick(board);
             if first_tick {
                 first_tick = false;
-                report_boot_path(entry_clocks, idle);
+                report_boot_path(meter, mps2::now_clocks().wrapping_sub(t), idle);
             }
         }
         if !p.on_idle(board) {
@@ -309,15 +313,16 @@ fn main_loop(p: &mut Positioner, board: &mut AppBoard, entry_clocks: u32) -> ! {
 }
 
 /// The boot path's meter, at the end of the first control tick: clock readings (25 MHz, from
-/// the bootloader's clock start) of the reset decision's length, the hand-over, the entry of
-/// this program and now, and the clocks each program spent asleep.
-fn report_boot_path(entry_clocks: u32, app_idle: u32) {
+/// the bootloader's clock start) of the hand-over, of this program's first instruction and of
+/// now; the lengths of the reset decision, of `Positioner::boot` and of the first `on_tick`;
+/// the clocks each program spent asleep.
+fn report_boot_path((entry, positioner_boot): (u32, u32), first_on_tick: u32, app_idle: u32) {
     link::say(format_args!(
-        "meter: decision {} handover {} boot-idle {} entry {} first-tick {} app-idle {} clocks",
+        "meter: decision {} handover {} boot-idle {} entry {} first-tick {} app-idle {} positioner-boot {positioner_boot} on-tick {first_on_tick} clocks",
         mps2::read(backup::BOOT_DECISION),
         mps2::read(backup::BOOT_HANDOVER),
         mps2::read(backup::BOOT_IDLE),
-        entry_clocks,
+        entry,
         mps2::now_clocks(),
         app_idle
     ));

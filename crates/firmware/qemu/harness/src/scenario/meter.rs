@@ -45,8 +45,10 @@ pub fn print(cold: &str, updates: &[(&str, &[PhaseMark], usize)]) {
         instr(entry.wrapping_sub(handover))
     );
     println!(
-        "    application reset handler to its first tick done (RAM init, checks, Positioner::boot, one on_tick) {}",
-        instr(first_tick.wrapping_sub(entry).wrapping_sub(app_idle))
+        "    application reset handler to its first tick done {} (Positioner::boot {}, first on_tick {}; the rest: RAM init, the checks, the harness's text lines)",
+        instr(first_tick.wrapping_sub(entry).wrapping_sub(app_idle)),
+        instr(get("positioner-boot")),
+        instr(get("on-tick"))
     );
     for (name, marks, image_len) in updates {
         print_update(name, marks, *image_len);
