@@ -1,5 +1,5 @@
 //! The flash model: the G431 flash map of `tessera_firmware::layout`, at `FLASH_BASE`
-//! (0x2100_0000), in QEMU's PSRAM, which `run.sh` backs with a shared file: every store is in
+//! (0x2100_0000), in QEMU's PSRAM, which the harness backs with a shared file: every store is in
 //! the file at once, so killing QEMU is a power cut and the next QEMU starts from the flash
 //! as it was. Semantics of the STM32G4 controller that the logic relies on (RM0440 5.3):
 //! page erase to `0xFF`, one program per erased double word (`NotErased` otherwise),
