@@ -29,6 +29,7 @@
 //! | first boot | [`fleet::discovery::discover_segment`] with a UID map ([`fleet::discovery::read_uid_map`]) |
 //! | firmware images | [`fleet::update::pack_image`]; [`fleet::FocalPlane::update_firmware`] with [`fleet::update::UpdateOptions`] and an [`fleet::update::UpdateProgress`] |
 //! | the closed loop | [`reconfig::reconfigure`] with a [`reconfig::FiberViewCamera`] ([`reconfig::SimFvc`], [`reconfig::TwinFvc`]), targets from [`reconfig::targets`], a [`reconfig::ReconfigConfig`]; returns a [`reconfig::ReconfigReport`] (text, SVG quiver and histogram) |
+//! | a calibration campaign | [`calibrate::run_campaign`] with [`calibrate::CampaignRobots`] and a [`calibrate::CampaignConfig`]; each robot's fit in [`calibrate::CampaignReport::robots`] |
 //! | segment capacity | [`busload::analyse`] |
 //!
 //! Every failure names the robot (`s3.m2.b1.p7`: segment, module, board, positioner) and the
@@ -37,6 +38,7 @@
 //! repeatable from its seed.
 
 pub mod busload;
+pub mod calibrate;
 pub mod engine;
 pub mod fleet;
 pub mod reconfig;
