@@ -14,6 +14,7 @@
 //! | supply | [`supply`] | 12 V input profile, bulk hold-up, rails, PVD / reset thresholds |
 //! | power | [`power`] | rail loads from datasheets, MCU duty cycle from instruction counts, thermal RC |
 //! | bus | [`can`], [`segment`] | bit-timed CAN segment: arbitration, ACK, error frames, counters, bus-off |
+//! | camera | [`camera`] | the true FVC (lens, spots, fiducials, chip, von Karman air) the metrology does not know: the adversarial world |
 //! | plane | [`plane`] | segments of a geometry layout advanced together; neighbour contacts |
 //! | scenarios | [`scenario`] | datum traces, power budgets and the validation scenarios |
 //! | speed | [`bench`] | every robot moving: positioner-ticks per wall- and CPU-second |
@@ -28,6 +29,7 @@
 pub mod axis;
 pub mod bench;
 pub mod board;
+pub mod camera;
 pub mod can;
 pub mod electrical;
 pub mod error;

@@ -1,0 +1,1 @@
+//! Tests of the true camera against the metrology that measures it.
