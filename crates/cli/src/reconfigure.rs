@@ -58,9 +58,22 @@ pub(crate) struct ReconfigureArgs {
     #[arg(long)]
     pub(crate) turbulence_independent: bool,
     /// Simulation: electrons per second from one back-lit fibre (sets the centroid noise:
-    /// 100,000 gives ~1.1 um per axis, 10,000 DESI's ~3 um); fiducials get 4x.
-    #[arg(long, default_value_t = tessera_host::reconfig::LOOP_FIBRE_FLUX_E_PER_S, value_parser = args::positive_f64)]
-    pub(crate) fibre_flux: f64,
+    /// 100,000 gives ~1.1 um per axis, 10,000 DESI's ~3 um); fiducials get 4x. Default: the
+    /// world's, 10,000 (adversarial: the flux DESI's measured ~3 um centroiding implies) or
+    /// 100,000 (ideal, the camera of the earlier figures).
+    #[arg(long, value_parser = args::positive_f64)]
+    pub(crate) fibre_flux: Option<f64>,
+    /// Adversarial world: let these parts of the true camera behave as the metrology's model
+    /// says, comma-separated: distortion, drift, spot, fiducials, defects, turbulence (the
+    /// last: the prior's Gaussian spectrum instead of von Karman). For attributing the loss.
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) camera_without: Vec<tessera_twin::camera::CameraSource>,
+    /// Adversarial world: outer scale of the von Karman dome turbulence, mm.
+    #[arg(long, default_value_t = 300.0, value_parser = args::positive_f64)]
+    pub(crate) turbulence_outer_mm: f64,
+    /// Adversarial world: inner scale of the von Karman dome turbulence, mm.
+    #[arg(long, default_value_t = 30.0, value_parser = args::positive_f64)]
+    pub(crate) turbulence_inner_mm: f64,
     /// Do not fit the turbulence (the estimator then only combines the images).
     #[arg(long)]
     pub(crate) no_turbulence_fit: bool,
@@ -90,6 +103,31 @@ pub(crate) struct ReconfigureArgs {
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
+}
+
+/// The adversarial world's true-camera options (refused in the ideal world, whose camera is
+/// the model itself).
+fn true_camera_options(a: &ReconfigureArgs, camera: &mut FvcModel) -> Result<()> {
+    let fwhm = camera.camera.psf.fwhm_px;
+    let Some(truth) = camera.truth.as_mut() else {
+        if !a.camera_without.is_empty() {
+            bail!(
+                "--camera-without applies to the adversarial world's true camera; the ideal \
+                 world's camera is the metrology's model already"
+            );
+        }
+        return Ok(());
+    };
+    if let Some(vk) = truth.turbulence.as_mut() {
+        vk.rms_um = a.turbulence_um;
+        vk.outer_scale_mm = a.turbulence_outer_mm;
+        vk.inner_scale_mm = a.turbulence_inner_mm;
+    }
+    for s in &a.camera_without {
+        *truth = truth.without(*s, fwhm);
+    }
+    truth.validate()?;
+    Ok(())
 }
 
 struct Bars {
@@ -132,7 +170,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
         None => targets::random_targets(&fp.layout, a.target_seed),
     };
-    let mut camera = FvcModel::covering_layout(&fp.layout, a.bus.seed ^ 0xF0C5);
+    let mut camera = FvcModel::for_world(&fp.layout, a.bus.seed ^ 0xF0C5, a.bus.world);
     camera.turbulence = Turbulence {
         rms_um: a.turbulence_um,
         correlation_mm: a.turbulence_corr_mm,
@@ -144,8 +182,11 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         ..Turbulence::default()
     };
     camera.turbulence.validate()?;
-    camera.camera.exposure.fibre_flux_e_per_s = a.fibre_flux;
-    camera.camera.exposure.fiducial_flux_e_per_s = 4.0 * a.fibre_flux;
+    camera.set_fibre_flux(
+        a.fibre_flux
+            .unwrap_or_else(|| tessera_host::reconfig::default_fibre_flux(a.bus.world)),
+    );
+    true_camera_options(&a, &mut camera)?;
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn tessera_host::reconfig::FiberViewCamera = match &simulated {

@@ -17,12 +17,37 @@
 //!   can reach 99.5 % of fibres within 5 um (that needs ~1.5 um per axis in total);
 //! * dome turbulence: `tessera_metrology::turbulence::Turbulence::default()` (4 um RMS per
 //!   axis, 30 mm correlation length, curl-free; sources there), a new field per exposure.
+//!
+//! # The two worlds
+//!
+//! In the ideal world the image is rendered by the very model that measures it (the values
+//! above). In the adversarial world ([`FvcModel::for_world`]) it is rendered by the twin's
+//! [`TrueCamera`]: a lens, spots, fiducials, chip and air the model does not describe, and the
+//! fibre flux is [`DESI_FIBRE_FLUX_E_PER_S`], 10,000 e-/s: the flux at which this camera's
+//! centroid Cramer-Rao bound (`tessera_metrology::crb`, 3 px FWHM, 5 e- read noise) equals
+//! the ~3 um centroiding precision DESI measured on its FVC (Silber et al. 2022, AJ 165, 9,
+//! section 6.6; PARAMETERS.md "noise floors"). No published photon count of DESI's FVC was
+//! found; the figure is the one its measured precision implies for this camera, and the flux
+//! stays a parameter.
 
 use tessera_metrology::turbulence::{Turbulence, TurbulenceField};
 use tessera_metrology::{Camera, Image, MetrologyError};
+use tessera_twin::World;
+use tessera_twin::camera::{TrueCamera, TrueCameraConfig};
 
-/// Electrons per second from one back-lit fibre in the loop's simulated camera (module docs).
+/// Electrons per second from one back-lit fibre in the ideal world's camera (module docs).
 pub const LOOP_FIBRE_FLUX_E_PER_S: f64 = 100_000.0;
+/// Electrons per second from one back-lit fibre in the adversarial world (module docs: the
+/// flux DESI's measured centroiding precision implies).
+pub const DESI_FIBRE_FLUX_E_PER_S: f64 = 10_000.0;
+
+/// The default fibre flux of a world, e-/s.
+pub fn default_fibre_flux(world: World) -> f64 {
+    match world {
+        World::Ideal => LOOP_FIBRE_FLUX_E_PER_S,
+        World::Adversarial => DESI_FIBRE_FLUX_E_PER_S,
+    }
+}
 /// Electrons per second from one fiducial (metrology's ratio: 4x a fibre).
 pub const LOOP_FIDUCIAL_FLUX_E_PER_S: f64 = 4.0 * LOOP_FIBRE_FLUX_E_PER_S;
 
@@ -47,7 +72,13 @@ pub struct FvcModel {
     pub turbulence: Turbulence,
     /// Seed of the noise and turbulence of exposure `k` (mixed with `k`).
     pub seed: u64,
+    /// How the true camera differs from `camera` (adversarial world); `None`: the image is
+    /// rendered by `camera` itself (ideal world).
+    pub truth: Option<TrueCameraConfig>,
 }
+
+/// Salt of the true camera's own seed (its lens, chip, spots, fiducials).
+const TRUE_CAMERA_SALT: u64 = 0x7C0E_CA3E_0000_0001;
 
 impl FvcModel {
     /// The loop's default camera covering `layout` (module docs for the flux).
@@ -60,7 +91,45 @@ impl FvcModel {
             camera,
             turbulence: Turbulence::default(),
             seed,
+            truth: None,
         }
+    }
+
+    /// The camera of `world` covering `layout`: the ideal world's is
+    /// [`covering_layout`](Self::covering_layout); the adversarial world's measures with the
+    /// same model, at [`DESI_FIBRE_FLUX_E_PER_S`], and renders through the twin's true camera
+    /// ([`TrueCameraConfig::adversarial`]).
+    pub fn for_world(layout: &tessera_geometry::Layout, seed: u64, world: World) -> Self {
+        let mut m = Self::covering_layout(layout, seed);
+        m.set_fibre_flux(default_fibre_flux(world));
+        if world == World::Adversarial {
+            m.truth = Some(TrueCameraConfig::adversarial(
+                m.camera.psf.fwhm_px,
+                m.turbulence.rms_um,
+            ));
+        }
+        m
+    }
+
+    /// Sets the fibre flux (e-/s) and the fiducials' (4x, metrology's ratio).
+    pub fn set_fibre_flux(&mut self, e_per_s: f64) {
+        self.camera.exposure.fibre_flux_e_per_s = e_per_s;
+        self.camera.exposure.fiducial_flux_e_per_s = 4.0 * e_per_s;
+    }
+
+    /// The true camera this model renders through, if any (built afresh: it is a few hundred
+    /// numbers, and always agrees with the current model and configuration).
+    pub fn true_camera(&self) -> Result<Option<TrueCamera>, MetrologyError> {
+        self.truth
+            .map(|cfg| {
+                TrueCamera::new(
+                    &self.camera,
+                    cfg,
+                    self.turbulence,
+                    self.seed ^ TRUE_CAMERA_SALT,
+                )
+            })
+            .transpose()
     }
 
     /// Exposure number `k` of lit fibres and fiducials at these true positions (mm), through
@@ -72,6 +141,9 @@ impl FvcModel {
         k: u64,
     ) -> Result<Image, MetrologyError> {
         let seed = self.seed ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03);
+        if let Some(truth) = self.true_camera()? {
+            return truth.expose(fibres, fiducials, seed);
+        }
         let field = TurbulenceField::new(&self.turbulence, seed)?;
         self.camera
             .render(&field.displace(fibres), &field.displace(fiducials), seed)

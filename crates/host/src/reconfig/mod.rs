@@ -41,7 +41,8 @@ use tessera_metrology::pipeline::MeasureConfig;
 use tessera_planner::{PlannerConfig, RobotStatus as PlanStatus, plan};
 
 pub use camera::{
-    FiberViewCamera, FvcModel, LOOP_FIBRE_FLUX_E_PER_S, LOOP_FIDUCIAL_FLUX_E_PER_S, SimFvc, TwinFvc,
+    DESI_FIBRE_FLUX_E_PER_S, FiberViewCamera, FvcModel, LOOP_FIBRE_FLUX_E_PER_S,
+    LOOP_FIDUCIAL_FLUX_E_PER_S, SimFvc, TwinFvc, default_fibre_flux,
 };
 pub use correct::CorrectionConfig;
 pub use estimate::EstimatorConfig;
