@@ -14,6 +14,7 @@
 //! | supply | [`supply`] | 12 V input profile, bulk hold-up, rails, PVD / reset thresholds |
 //! | power | [`power`] | rail loads from datasheets, MCU duty cycle from instruction counts, thermal RC |
 //! | bus | [`can`], [`segment`], [`confinement`] | bit-timed CAN segment: arbitration, identical frames merged, ACK, error frames, ISO 11898-1 error counters, error-passive, bus-off |
+//! | camera | [`camera`] | the true FVC (lens, spots, fiducials, chip, von Karman air) the metrology does not know: the adversarial world |
 //! | plane | [`plane`] | segments of a geometry layout advanced together; neighbour contacts |
 //! | truth | [`oracle`] | the one read-only door to the ground truth (reports, plots, camera renderer, tests) |
 //! | scenarios | [`scenario`] | datum traces, power budgets and the validation scenarios |
@@ -29,6 +30,7 @@
 pub mod axis;
 pub mod bench;
 pub mod board;
+pub mod camera;
 pub mod can;
 pub mod confinement;
 pub mod cpu;
