@@ -1,8 +1,5 @@
 //! `tessera firmware update IMAGE` and `tessera firmware pack`.
 
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
-
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -12,6 +9,7 @@ use tessera_host::fleet::update::{
 use tessera_protocol::FirmwareVersion;
 
 use crate::host_bus::BusArgs;
+use crate::interrupt;
 
 /// `tessera firmware update` options.
 #[derive(Debug, Args)]
@@ -67,7 +65,12 @@ impl UpdateProgress for Bars {
 /// Runs `tessera firmware update`.
 pub(crate) fn update(a: UpdateArgs) -> Result<()> {
     let image = std::fs::read(&a.image).with_context(|| format!("reading {}", a.image))?;
+    // A signal ends the update between batches, then stops every segment
+    // (`crate::interrupt`); a later run resumes.
+    let section = interrupt::stoppable("firmware update");
     let (_sim, mut fp) = a.bus.open(false)?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
     let multi = MultiProgress::new();
     let style = ProgressStyle::with_template("seg {prefix:>2} [{bar:40}] {pos}/{len} chunks {msg}")
         .unwrap_or_else(|_| ProgressStyle::default_bar())
@@ -85,11 +88,10 @@ pub(crate) fn update(a: UpdateArgs) -> Result<()> {
             b
         })
         .collect();
-    let abort = Arc::new(AtomicBool::new(false));
     let opts = UpdateOptions {
         force: a.force,
         boot: !a.no_boot,
-        abort: Some(abort),
+        abort: Some(interrupt::flag()),
         ..UpdateOptions::default()
     };
     let progress = Bars { bars };
@@ -97,9 +99,12 @@ pub(crate) fn update(a: UpdateArgs) -> Result<()> {
     for b in &progress.bars {
         b.finish();
     }
+    let stopped = interrupt::stop_if_requested(&mut fp);
+    drop(section);
     match result {
         Ok(rep) => {
             print_report(&rep);
+            stopped?;
             outcome(&rep)
         }
         Err(UpdateError::Interrupted {
@@ -107,10 +112,14 @@ pub(crate) fn update(a: UpdateArgs) -> Result<()> {
             report,
         }) => {
             print_report(&report);
-            bail!(
+            let why = format!(
                 "update interrupted after {chunks_sent} chunks; run the same update again to \
                  resume (the nodes keep what they received)"
-            )
+            );
+            Err(match stopped {
+                Err(i) => anyhow::Error::new(i).context(why),
+                Ok(()) => anyhow::anyhow!(why),
+            })
         }
         Err(e) => Err(e.into()),
     }

@@ -14,6 +14,7 @@ use tessera_planner::PlanFile;
 use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode, NodeId};
 
 use crate::host_bus::BusArgs;
+use crate::interrupt;
 
 /// `tessera fleet` options.
 #[derive(Debug, Args)]
@@ -201,11 +202,13 @@ fn report_motion(fp: &FocalPlane, what: &str, rep: &MotionReport) -> usize {
 
 /// The end of a datum: every robot's collision reports and status bits (no pose is
 /// commanded: the datum finds it).
-fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> usize {
+fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> Result<usize> {
+    interrupt::stop_if_requested(fp)?;
     let asked: BTreeMap<usize, Option<JointAngles>> =
         (0..fp.layout.robots.len()).map(|r| (r, None)).collect();
     let rep = fp.finish_motion(&asked, earlier, Duration::from_secs(30));
-    report_motion(fp, "datum", &rep)
+    interrupt::stop_if_requested(fp)?;
+    Ok(report_motion(fp, "datum", &rep))
 }
 
 fn target_of(fp: &FocalPlane, robot: usize) -> tessera_host::engine::Target {
@@ -292,7 +295,18 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             JointAngles::new(alpha_deg, beta_deg),
         )?;
     }
+    // A signal while robots move (this command's motion, or the twin's commissioning datum)
+    // stops every robot and ends the command (`crate::interrupt`).
+    let moves = matches!(
+        a.cmd,
+        FleetCmd::Datum { .. } | FleetCmd::Goto { .. } | FleetCmd::Play { .. }
+    );
+    let section =
+        (moves || (commission && a.bus.bus == "twin")).then(|| interrupt::stoppable("fleet"));
     let (_sim, mut fp) = a.bus.open(commission)?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
+    let section = section.filter(|_| moves);
     let failed = match a.cmd {
         FleetCmd::Status { all } => {
             let st = fp.status();
@@ -348,7 +362,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
                     (*r, res)
                 })
                 .collect();
-            datum_outcome(&mut fp, &earlier)
+            datum_outcome(&mut fp, &earlier)?
         }
         FleetCmd::Datum { axes } => {
             let axes = match axes {
@@ -357,7 +371,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             };
             fp.take_reports();
             let r = fp.datum(axes, Duration::from_secs(30));
-            datum_outcome(&mut fp, &r)
+            datum_outcome(&mut fp, &r)?
         }
         FleetCmd::Goto {
             robot,
@@ -366,6 +380,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         } => {
             let target = JointAngles::new(alpha_deg, beta_deg);
             let rep = fp.goto_and_check(&[(robot, target)], Duration::from_secs(10));
+            interrupt::stop_if_requested(&mut fp)?;
             report_motion(&fp, "goto", &rep)
         }
         FleetCmd::Play { plan, slot } => play(&mut fp, &plan, slot)?,
@@ -430,6 +445,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             summarize(&fp, "low-power", &r)
         }
     };
+    drop(section);
     if failed > 0 {
         bail!("{failed} robot(s) failed (listed above); the others completed");
     }
@@ -489,7 +505,9 @@ fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> 
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let file =
         PlanFile::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let (rep, upload_s) = match fp.play(&file, slot) {
+    let played = fp.play(&file, slot);
+    interrupt::stop_if_requested(fp)?;
+    let (rep, upload_s) = match played {
         Ok(x) => x,
         Err(PlayRefused::Rejected(v)) => {
             for f in v.findings.iter().take(20) {

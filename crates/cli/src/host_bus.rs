@@ -197,6 +197,7 @@ impl BusArgs {
             .collect();
         let transports = self.recorded(transports)?;
         let mut fp = FocalPlane::new(layout, transports, EngineConfig::default());
+        crate::interrupt::watch(&mut fp); // a signal during the commissioning datum stops it
         if commission && !self.first_boot {
             let comp = self
                 .backlash_comp_deg

@@ -54,17 +54,18 @@ pub(crate) fn install() -> std::io::Result<()> {
 }
 
 /// A section during which the first signal is a request to stop, not the end of the program.
-#[allow(dead_code)] // entered by the fleet and update commands, which poll the flag
 pub(crate) struct Stoppable(());
 
 /// Enters a stoppable section (until the guard is dropped). Only code that polls
 /// [`requested`] or [`flag`] may hold one: inside it the first signal does not end the program.
-#[allow(dead_code)] // entered by the fleet and update commands, which poll the flag
-pub(crate) fn stoppable() -> Stoppable {
+/// `what` says what the section does, for the info line (`-v`) that says a signal now stops
+/// the robots.
+pub(crate) fn stoppable(what: &str) -> Stoppable {
     if let Some(s) = STATE.get()
         && s.received.load(Ordering::SeqCst) == 0
     {
         s.exit_now.store(false, Ordering::SeqCst);
+        tracing::info!("{what}: Ctrl-C or SIGTERM now sends stop to every segment");
     }
     Stoppable(())
 }
@@ -89,7 +90,6 @@ pub(crate) fn requested() -> Option<Signal> {
 
 /// The flag raised by a signal inside a stoppable section, for code that polls an
 /// `AtomicBool` (a never-raised flag if the handlers are not installed).
-#[allow(dead_code)] // for the fleet and update commands, which poll it
 pub(crate) fn flag() -> Arc<AtomicBool> {
     STATE.get().map_or_else(
         || Arc::new(AtomicBool::new(false)),
@@ -97,21 +97,15 @@ pub(crate) fn flag() -> Arc<AtomicBool> {
     )
 }
 
-/// `Err(Interrupted)` if a stop was requested: the check a command makes between steps.
-#[allow(dead_code)] // for the fleet and update commands, which poll it
-pub(crate) fn check() -> Result<(), Interrupted> {
-    requested().map_or(Ok(()), |signal| {
-        Err(Interrupted {
-            signal,
-            what: String::new(),
-        })
-    })
+/// Makes `fp`'s waits for motion end as soon as a signal arrives inside a stoppable section
+/// (see `FocalPlane::watch_stop_request`), so that [`stop_if_requested`] runs at once.
+pub(crate) fn watch(fp: &mut tessera_host::fleet::FocalPlane) {
+    fp.watch_stop_request(flag());
 }
 
 /// If a stop was requested: `stop` on every segment of `fp` (the highest-priority broadcast,
 /// then each silent robot asked again), and the [`Interrupted`] error saying how many robots
 /// acknowledged it. The one call a motion or update loop makes between its bus exchanges.
-#[allow(dead_code)] // for the fleet and update commands, which poll it
 pub(crate) fn stop_if_requested(
     fp: &mut tessera_host::fleet::FocalPlane,
 ) -> Result<(), Interrupted> {

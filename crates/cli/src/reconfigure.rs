@@ -8,12 +8,14 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tessera_host::reconfig::field::FieldShape;
 use tessera_host::reconfig::{
-    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, SimFvc, TwinFvc, reconfigure, targets,
+    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, ReconfigError, SimFvc, TwinFvc,
+    reconfigure, targets,
 };
 use tessera_metrology::turbulence::{Turbulence, TurbulenceKind};
 
 use crate::args;
 use crate::host_bus::{BusArgs, Simulated};
+use crate::interrupt;
 
 /// Options of `tessera reconfigure`.
 #[derive(Debug, Args)]
@@ -112,6 +114,15 @@ impl LoopProgress for Bars {
     }
 }
 
+/// The error of a loop that ended early: if a signal asked for the stop, the robots are
+/// stopped and the error says so (and carries the signal's exit status).
+fn stopped(fp: &mut tessera_host::fleet::FocalPlane, e: ReconfigError) -> anyhow::Error {
+    match interrupt::stop_if_requested(fp) {
+        Err(i) => anyhow::Error::new(i).context(e.to_string()),
+        Ok(()) => e.into(),
+    }
+}
+
 /// Runs `tessera reconfigure`.
 pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if a.bus.bus != "sim" && a.bus.bus != "twin" {
@@ -122,7 +133,11 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
+    // A signal stops every robot between the loop's moves (`crate::interrupt`).
+    let section = interrupt::stoppable("reconfigure");
     let (simulated, mut fp) = a.bus.open(true)?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
     let targets = match &a.targets {
         Some(p) => {
             let text =
@@ -164,6 +179,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     };
     if a.datum && matches!(simulated, Simulated::Sim(_)) {
         let d = fp.datum(tessera_protocol::Axes::Both, Duration::from_secs(60));
+        interrupt::stop_if_requested(&mut fp)?;
         let bad = d.values().filter(|r| r.is_err()).count();
         println!("datum: {} robots, {bad} did not answer", d.len());
     }
@@ -218,7 +234,8 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if let Some(seed) = a.previous_seed {
         progress.bar.set_message("previous field: blind move");
         let previous = targets::random_targets(&fp.layout, seed);
-        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)?;
+        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)
+            .map_err(|e| stopped(&mut fp, e))?;
         println!(
             "previous field (untimed): {} robots moved to random targets of seed {seed} in {:.2} s of motion, {} left out",
             prev.moved,
@@ -226,8 +243,12 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             prev.failures.len()
         );
     }
-    let report = reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress)?;
+    let report =
+        reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress).map_err(|e| stopped(&mut fp, e));
     progress.bar.finish_and_clear();
+    let report = report?;
+    interrupt::stop_if_requested(&mut fp)?;
+    drop(section);
     let text = report.text();
     print!("{text}");
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -128,7 +128,18 @@ impl FocalPlane {
         }
         rep.folded = self.fold_known_unfolded(cfg, &mut rep);
         // Alpha datum of everyone still in.
-        let alpha_ok = self.datum_phase(Axes::Alpha, cfg.datum_wait, &mut rep);
+        let alpha_ok = if self.stop_requested() {
+            Vec::new()
+        } else {
+            self.datum_phase(Axes::Alpha, cfg.datum_wait, &mut rep)
+        };
+        if self.stop_requested() {
+            for r in 0..self.layout.robots.len() {
+                rep.fail(r, "datum", "not finished: a stop was requested".into());
+            }
+            rep.end_s = self.now().as_secs_f64();
+            return rep;
+        }
         // Beta datum of robots whose neighbours all know their alpha.
         let nb = self.layout.neighbours();
         let mut beta_robots = Vec::new();

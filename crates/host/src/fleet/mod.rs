@@ -12,6 +12,8 @@ pub mod trajectory;
 pub mod update;
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use tessera_geometry::{JointAngles, Layout};
@@ -32,6 +34,9 @@ pub struct FocalPlane {
     pub fleet: Fleet,
     /// Per segment: `(robot index, node id)`.
     nodes: Vec<Vec<(usize, NodeId)>>,
+    /// Raised (by a Ctrl-C handler) to end waits for motion early: the caller then stops
+    /// every robot ([`Self::stop_all`]) instead of waiting for the motion to end.
+    stop_request: Option<Arc<AtomicBool>>,
 }
 
 /// Per-robot outcome of a fleet command.
@@ -60,7 +65,26 @@ impl FocalPlane {
             layout,
             fleet: Fleet::new(transports, config),
             nodes,
+            stop_request: None,
         }
+    }
+
+    /// Waits for motion ([`Self::wait_idle`], the reconfiguration loop) end early once `flag`
+    /// is raised, so that the caller can send stop at once.
+    pub fn watch_stop_request(&mut self, flag: Arc<AtomicBool>) {
+        self.stop_request = Some(flag);
+    }
+
+    /// The flag given to [`Self::watch_stop_request`], if any.
+    pub fn stop_request(&self) -> Option<Arc<AtomicBool>> {
+        self.stop_request.clone()
+    }
+
+    /// True once the watched stop request is raised.
+    pub fn stop_requested(&self) -> bool {
+        self.stop_request
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::SeqCst))
     }
 
     /// `(robot, node)` pairs of segment `s`.
@@ -395,8 +419,9 @@ impl FocalPlane {
         out
     }
 
-    /// Polls status every 50 ms of bus time until no robot moves, or `max_wait`; robots still
-    /// moving (or silent) then are errors.
+    /// Polls status every 50 ms of bus time until no robot moves, or `max_wait`, or a stop
+    /// is requested ([`Self::watch_stop_request`]); robots still moving (or silent) then are
+    /// errors.
     pub fn wait_idle(&mut self, max_wait: Duration) -> PerRobot<()> {
         let start = self.now();
         loop {
@@ -406,7 +431,8 @@ impl FocalPlane {
                 .filter(|(_, s)| s.as_ref().is_ok_and(|s| s.flags.intersects(MOVING)))
                 .map(|(r, _)| *r)
                 .collect();
-            if moving.is_empty() || self.now().since(start) >= max_wait {
+            let stop = self.stop_requested();
+            if moving.is_empty() || stop || self.now().since(start) >= max_wait {
                 return st
                     .into_iter()
                     .map(|(r, s)| {
@@ -415,10 +441,14 @@ impl FocalPlane {
                                 Err(CommandError::Unsafe {
                                     target: self.target_of(r),
                                     command: tessera_protocol::CommandCode::Status,
-                                    reason: format!(
-                                        "still moving after {:.1} s",
-                                        max_wait.as_secs_f64()
-                                    ),
+                                    reason: if stop {
+                                        "still moving when a stop was requested".into()
+                                    } else {
+                                        format!(
+                                            "still moving after {:.1} s",
+                                            max_wait.as_secs_f64()
+                                        )
+                                    },
                                 })
                             } else {
                                 Ok(())

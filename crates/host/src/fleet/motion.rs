@@ -220,6 +220,10 @@ impl FocalPlane {
             }
         }
         let idle = self.wait_idle(max_wait);
+        if self.stop_requested() {
+            // The caller stops the robots first; judging them would only delay that.
+            return rep;
+        }
         for (r, ev) in self.take_reports() {
             let p = match ev.kind {
                 EventKind::Collision { axes, angle, .. } => Problem::Collided {
@@ -383,6 +387,12 @@ impl FocalPlane {
             .filter(|(_, r)| r.is_ok())
             .map(|(r, _)| *r)
             .collect();
+        // Nothing starts once a stop was requested (the caller stops the robots).
+        let ok = if self.stop_requested() {
+            Vec::new()
+        } else {
+            ok
+        };
         for (r, res) in self.arm_and_start(&ok, slot) {
             if res.is_err() || !earlier.contains_key(&r) {
                 earlier.insert(r, res);

@@ -1,6 +1,7 @@
 //! Executing a plan: upload, synchronised start, watching the motion for collisions.
 
 use std::collections::BTreeMap;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use tessera_geometry::{JointAngles, Neighbours};
@@ -192,7 +193,13 @@ impl Loop<'_> {
         let ok = up.robots.clone();
         progress.phase(it, "move");
         let t0: Vec<_> = self.fp.fleet.segments.iter().map(|e| e.now()).collect();
-        for (r, res) in self.fp.start(&up.armed) {
+        // No motion starts once a stop was requested (the caller stops the robots).
+        let armed: &[Vec<NodeId>] = if self.fp.stop_requested() {
+            &[]
+        } else {
+            &up.armed
+        };
+        for (r, res) in self.fp.start(armed) {
             if let Err(e) = res {
                 self.fail(r, "start", e.to_string());
             }
@@ -259,6 +266,8 @@ impl Loop<'_> {
             .map(|r| self.fp.robot_ref(r))
             .collect();
         let fp = &mut *self.fp;
+        let stop = fp.stop_request();
+        let stopped = || stop.as_ref().is_some_and(|f| f.load(Ordering::SeqCst));
         let robot_of: BTreeMap<RobotRef, usize> = node_of
             .iter()
             .enumerate()
@@ -271,7 +280,7 @@ impl Loop<'_> {
                 .unwrap_or(e.now());
             let end = from + Duration::from_secs_f64(duration);
             let mut hits = Vec::new();
-            while e.now() < end {
+            while e.now() < end && !stopped() {
                 let step = (e.now() + Duration::from_millis(20)).min(end);
                 let _ = e.wait_until(step);
                 for ev in e.take_events() {

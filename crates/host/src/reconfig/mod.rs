@@ -142,6 +142,10 @@ pub enum ReconfigError {
     /// The camera or measurement failed.
     #[error("FVC: {0}")]
     Fvc(#[from] MetrologyError),
+    /// A stop was requested ([`FocalPlane::watch_stop_request`]) during iteration `.0`: the
+    /// loop ended before its next move; the caller stops the robots.
+    #[error("stopped on request during iteration {0}")]
+    StopRequested(usize),
 }
 
 /// Progress of the loop's long phases.
@@ -193,6 +197,9 @@ pub fn reconfigure(
         ..TimeSplit::default()
     });
     let m = lp.run(&out.plan, &up, progress, 0);
+    if lp.fp.stop_requested() {
+        return Err(ReconfigError::StopRequested(0));
+    }
     for (r, s) in out.status.iter().enumerate() {
         if let PlanStatus::Blocked(why) = s
             && targets[r].is_some()
@@ -250,6 +257,9 @@ pub fn reconfigure(
             break;
         }
         k += 1;
+        if lp.fp.stop_requested() {
+            return Err(ReconfigError::StopRequested(k));
+        }
         progress.phase(k, "plan");
         let t_plan = Instant::now();
         let (cplan, held, wrapped) = lp.correction_moves(&model, &to_correct);
@@ -276,6 +286,9 @@ pub fn reconfigure(
             corrected_once[r] = true;
         }
         lp.forget_new_failures(&mut est, &before);
+        if lp.fp.stop_requested() {
+            return Err(ReconfigError::StopRequested(k));
+        }
         time = TimeSplit {
             planning_s,
             upload_s,
@@ -351,6 +364,9 @@ pub fn blind_move(
     let req = lp.blind_request(&joint_targets);
     let out = plan(&lp.fp.layout, &req, &cfg.planner)?;
     let (_, m) = lp.execute(&out.plan, 0, &mut Quiet, 0);
+    if lp.fp.stop_requested() {
+        return Err(ReconfigError::StopRequested(0));
+    }
     Ok(BlindMove {
         moved: out.plan.trajectories.iter().filter(|t| moves(t)).count(),
         motion_s: m.motion_s,
