@@ -9,12 +9,14 @@
 //! | parts | [`manufacturing`] | each robot's own part drawn from documented tolerances around the preset (adversarial world) |
 //! | current sense | [`sensing`] | shunt, INA (gain/offset/noise), RC anti-alias filter (the mean DC-link current), REF-net reference, 12-bit ADC with x16 oversampling |
 //! | flash | [`flash`] | sparse 128 KB STM32G431 flash with timing and power-cut tearing |
-//! | MCU | [`mcu`] | the firmware's hardware traits on the above; watchdog; CAN mailboxes |
+//! | MCU | [`mcu`], [`cpu`] | the firmware's hardware traits on the above; watchdog; CAN mailboxes; CPU time of the tick and receive interrupts from QEMU instruction counts |
 //! | board | [`board`] | 21 MCUs, sync line, shared transceiver, supply, power, thermal |
 //! | supply | [`supply`] | 12 V input profile, bulk hold-up, rails, PVD / reset thresholds |
 //! | power | [`power`] | rail loads from datasheets, MCU duty cycle from instruction counts, thermal RC |
-//! | bus | [`can`], [`segment`] | bit-timed CAN segment: arbitration, ACK, error frames, counters, bus-off |
+//! | bus | [`can`], [`segment`], [`confinement`] | bit-timed CAN segment: arbitration, identical frames merged, ACK, error frames, ISO 11898-1 error counters, error-passive, bus-off |
+//! | camera | [`camera`] | the true FVC (lens, spots, fiducials, chip, von Karman air) the metrology does not know: the adversarial world |
 //! | plane | [`plane`] | segments of a geometry layout advanced together; neighbour contacts |
+//! | truth | [`oracle`] | the one read-only door to the ground truth (reports, plots, camera renderer, tests) |
 //! | scenarios | [`scenario`] | datum traces, power budgets and the validation scenarios |
 //! | speed | [`bench`] | every robot moving: positioner-ticks per wall- and CPU-second |
 //!
@@ -28,12 +30,16 @@
 pub mod axis;
 pub mod bench;
 pub mod board;
+pub mod camera;
 pub mod can;
+pub mod confinement;
+pub mod cpu;
 pub mod electrical;
 pub mod error;
 pub mod flash;
 pub mod manufacturing;
 pub mod mcu;
+pub mod oracle;
 pub mod params;
 pub mod plane;
 pub mod power;
@@ -45,10 +51,12 @@ pub mod supply;
 pub use axis::{AxisModel, JointLoad, TickOutput};
 pub use board::{Board, BoardConfig};
 pub use can::{BusStats, FaultInjection};
+pub use cpu::{CpuCost, CpuStats};
 pub use electrical::{BridgeDrive, PwmPeriod};
 pub use error::TwinError;
 pub use manufacturing::{AxisSpread, Tolerance, World};
 pub use mcu::Mcu;
+pub use oracle::Oracle;
 pub use params::{AxisParams, DriveParams, GearParams, JointParams, MotorParams};
 pub use plane::{FocalPlane, ParallelSplit};
 pub use segment::{Received, Segment};
