@@ -7,7 +7,10 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use tessera_host::transport::candump as candump_log;
-use tessera_protocol::{Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing};
+use tessera_host::transport::pcap::PcapWriter;
+use tessera_protocol::{
+    Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing, wireshark,
+};
 
 /// Protocol tools.
 #[derive(Subcommand)]
@@ -40,6 +43,22 @@ pub(crate) enum ProtocolCmd {
         #[arg(long)]
         strict: bool,
     },
+    /// Write a Wireshark dissector (Lua) generated from the same tables as the DBC:
+    /// `wireshark -X lua_script:tessera.lua capture.pcap`.
+    Wireshark {
+        /// Output file (default: standard output).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+    },
+    /// Convert a `candump -L` log into a pcap capture (LINKTYPE_CAN_SOCKETCAN) for Wireshark
+    /// and tshark; lines that are not candump -L are skipped with a note.
+    Pcap {
+        /// Log file; standard input when absent.
+        file: Option<PathBuf>,
+        /// Capture file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
     /// Print the command table (code, name, flags, description) as Markdown.
     Commands,
     /// Explain one identifier (hexadecimal, e.g. 0C8A4C10).
@@ -69,12 +88,7 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
             write_output(out.as_deref(), &text)
         }
         ProtocolCmd::Decode { file, strict } => {
-            let reader: Box<dyn BufRead> = match &file {
-                Some(p) => Box::new(std::io::BufReader::new(
-                    std::fs::File::open(p).with_context(|| format!("opening {}", p.display()))?,
-                )),
-                None => Box::new(std::io::BufReader::new(std::io::stdin())),
-            };
+            let reader = open_log(file.as_deref())?;
             let stdout = std::io::stdout();
             let mut out = std::io::BufWriter::new(stdout.lock());
             let c = decode_log(reader, &mut out, &mut std::io::stderr())?;
@@ -86,6 +100,25 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
             if strict && c.skipped > 0 {
                 bail!("{} lines could not be decoded (--strict)", c.skipped);
             }
+            Ok(())
+        }
+        ProtocolCmd::Wireshark { out } => {
+            let mut text = String::new();
+            wireshark::write_dissector(&mut text).context("formatting the dissector")?;
+            write_output(out.as_deref(), &text)
+        }
+        ProtocolCmd::Pcap { file, out } => {
+            let f = std::fs::File::create(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let mut w = PcapWriter::new(std::io::BufWriter::new(f))?;
+            let skipped = convert_to_pcap(open_log(file.as_deref())?, &mut w)?;
+            let packets = w.packets;
+            w.finish()
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!(
+                "{packets} frames written to {}, {skipped} lines skipped",
+                out.display()
+            );
             Ok(())
         }
         ProtocolCmd::Commands => {
@@ -199,6 +232,56 @@ fn write_output(path: Option<&std::path::Path>, text: &str) -> Result<()> {
     }
 }
 
+fn open_log(file: Option<&std::path::Path>) -> Result<Box<dyn BufRead>> {
+    Ok(match file {
+        Some(p) => Box::new(std::io::BufReader::new(
+            std::fs::File::open(p).with_context(|| format!("opening {}", p.display()))?,
+        )),
+        None => Box::new(std::io::BufReader::new(std::io::stdin())),
+    })
+}
+
+/// Calls `f` with each candump -L line's number and bytes (blank lines and `#` comments
+/// skipped), reading bytes so that a non-UTF-8 byte spoils only its own line.
+fn for_each_line(
+    mut reader: impl BufRead,
+    mut f: impl FnMut(usize, &[u8]) -> Result<()>,
+) -> Result<()> {
+    let mut buf = Vec::new();
+    for n in 1.. {
+        buf.clear();
+        if reader
+            .read_until(b'\n', &mut buf)
+            .with_context(|| format!("reading line {n}"))?
+            == 0
+        {
+            break;
+        }
+        let text = buf.trim_ascii();
+        if !text.is_empty() && !text.starts_with(b"#") {
+            f(n, text)?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes every frame of a log to `w`; returns the number of lines skipped (each noted on
+/// standard error).
+fn convert_to_pcap(reader: impl BufRead, w: &mut PcapWriter<impl Write>) -> Result<usize> {
+    let mut skipped = 0;
+    for_each_line(reader, |n, text| {
+        match candump_log::parse(text) {
+            Ok(r) => w.write(&r)?,
+            Err(e) => {
+                skipped += 1;
+                eprintln!("line {n}: skipped, {e}: {}", String::from_utf8_lossy(text));
+            }
+        }
+        Ok(())
+    })?;
+    Ok(skipped)
+}
+
 /// What `tessera protocol decode` found in a log.
 #[derive(Debug, Default, PartialEq, Eq)]
 struct DecodeCounts {
@@ -214,32 +297,19 @@ struct DecodeCounts {
 /// Decodes a `candump -L` log read as bytes: messages and error frames to `out`, one note per
 /// skipped line to `notes`.
 fn decode_log(
-    mut reader: impl BufRead,
+    reader: impl BufRead,
     out: &mut impl Write,
     notes: &mut impl Write,
 ) -> Result<DecodeCounts> {
     let mut counts = DecodeCounts::default();
-    let mut buf = Vec::new();
-    for n in 1.. {
-        buf.clear();
-        if reader
-            .read_until(b'\n', &mut buf)
-            .with_context(|| format!("reading line {n}"))?
-            == 0
-        {
-            break;
-        }
-        let text = buf.trim_ascii();
-        if text.is_empty() || text.starts_with(b"#") {
-            continue;
-        }
-        let shown = String::from_utf8_lossy(text);
+    for_each_line(reader, |n, text| {
         let record = match candump_log::parse(text) {
             Ok(r) => r,
             Err(e) => {
                 counts.skipped += 1;
+                let shown = String::from_utf8_lossy(text);
                 writeln!(notes, "line {n}: skipped, {e}: {shown}")?;
-                continue;
+                return Ok(());
             }
         };
         let stamp = format!(
@@ -252,7 +322,7 @@ fn decode_log(
             counts.error_frames += 1;
             let names = candump_log::error_class_names(*class).join(", ");
             writeln!(out, "{stamp} error frame, class {class:#05x} ({names})")?;
-            continue;
+            return Ok(());
         }
         let decoded = record
             .tessera_frame()
@@ -268,7 +338,8 @@ fn decode_log(
                 writeln!(notes, "line {n}: skipped, {e}")?;
             }
         }
-    }
+        Ok(())
+    })?;
     Ok(counts)
 }
 

@@ -41,6 +41,7 @@ pub fn write_dissector(out: &mut impl Write) -> fmt::Result {
     )?;
     write_identifier_constants(out)?;
     write_tables(out)?;
+    write_value_tables(out)?;
     write_header_fields(out)?;
     write_status_fields(out)?;
     write_layouts(out)?;
@@ -159,9 +160,9 @@ fn write_header_fields(out: &mut impl Write) -> fmt::Result {
 fn write_status_fields(out: &mut impl Write) -> fmt::Result {
     out.write_str("local STATUS_FLAGS = {\n")?;
     for (flag, name) in Status::FLAGS {
-        write!(
+        writeln!(
             out,
-            " field(ProtoField.bool(\"tessera.status.{name}\", \"{name}\", 32, nil, {})),\n",
+            " field(ProtoField.bool(\"tessera.status.{name}\", \"{name}\", 32, nil, {})),",
             flag.0
         )?;
     }
@@ -182,13 +183,34 @@ fn layout_name(m: &'static Message, out: &mut impl Write) -> fmt::Result {
     .name(false, out)
 }
 
-fn write_values(out: &mut impl Write, v: Values) -> fmt::Result {
-    if v == Values::None {
-        return out.write_str("nil");
+/// Every value table, once, as `VALUES_<name>` (referenced by the fields and the Info column).
+const VALUE_TABLES: [Values; 10] = [
+    Values::AxisDrive,
+    Values::Axes,
+    Values::Trigger,
+    Values::ConfigKey,
+    Values::AxisSel,
+    Values::IdentifyPage,
+    Values::LowPowerMode,
+    Values::FaultKind,
+    Values::UpdateState,
+    Values::Program,
+];
+
+fn write_value_tables(out: &mut impl Write) -> fmt::Result {
+    for v in VALUE_TABLES {
+        write!(out, "local VALUES_{v:?} = {{")?;
+        for_each_value(v, &mut |k, name| write!(out, " [{k}] = \"{name}\","))?;
+        out.write_str(" }\n")?;
     }
-    out.write_char('{')?;
-    for_each_value(v, &mut |k, name| write!(out, " [{k}] = \"{name}\","))?;
-    out.write_str(" }")
+    out.write_str("\n")
+}
+
+fn write_values(out: &mut impl Write, v: Values) -> fmt::Result {
+    match v {
+        Values::None => out.write_str("nil"),
+        v => write!(out, "VALUES_{v:?}"),
+    }
 }
 
 fn write_signal(out: &mut impl Write, prefix: &str, layout: &str, s: &Signal) -> fmt::Result {
@@ -219,9 +241,11 @@ fn write_signal(out: &mut impl Write, prefix: &str, layout: &str, s: &Signal) ->
     }
     write!(
         out,
-        ")), start = {}, len = {}, signed = {}, factor = {}, ",
-        s.start, s.len, s.signed, s.factor
+        ")), name = \"{}\", start = {}, len = {}, signed = {}, factor = {}, vals = ",
+        s.name, s.start, s.len, s.signed, s.factor
     )?;
+    write_values(out, s.values)?;
+    out.write_str(", ")?;
     match s.mux {
         Mux::Plain => out.write_str("case = nil, switch = false")?,
         Mux::Switch => out.write_str("case = nil, switch = true")?,
@@ -268,16 +292,21 @@ fn write_layouts(out: &mut impl Write) -> fmt::Result {
     }
     writeln!(
         out,
-        "  } }}\n-- The DBC's firmware-chunk messages cover chunks 0-{}; the dissector every one.\n",
+        "  }} }}\n-- The DBC's firmware-chunk messages cover chunks 0-{}; the dissector every one.\n",
         BULK_ENTRIES - 1
     )
 }
 
 /// A fixed buffer for a layout name (no allocator in this crate).
-#[derive(Default)]
 struct Name {
     b: [u8; 48],
     n: usize,
+}
+
+impl Default for Name {
+    fn default() -> Self {
+        Self { b: [0; 48], n: 0 }
+    }
 }
 
 impl Name {
@@ -315,6 +344,6 @@ mod tests {
         assert!(s.contains("\"segment\", nil, nil, nil"));
         assert!(s.contains("tessera.status.COLLISION_ALPHA"));
         assert!(s.contains("register_postdissector(tessera)"));
-        assert_eq!(s.matches("ProtoField.").count() > 150, true);
+        assert!(s.matches("ProtoField.").count() > 150);
     }
 }

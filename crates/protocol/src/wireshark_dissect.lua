@@ -66,7 +66,11 @@ local function add_signals(tree, tvb, off, layout, summary)
           item:add_le(flag, range)
         end
       end
-      summary[#summary + 1] = tostring(v)
+      local shown = tostring(v)
+      if s.vals ~= nil and s.vals[v] ~= nil then
+        shown = s.vals[v]
+      end
+      summary[#summary + 1] = s.name .. "=" .. shown
     end
   end
 end

@@ -12,6 +12,8 @@
 //! | `candump -L` recording of any transport | [`candump::Recorder`] | the wrapped one |
 //! | `candump -L` replay | [`candump::Replay`] | the log's |
 //!
+//! [`pcap`] writes `candump -L` records as a pcap capture for Wireshark.
+//!
 //! # Why blocking calls and one thread per segment (not async)
 //!
 //! * A simulated segment advances virtual time *inside* [`Transport::recv_until`]: waiting for
@@ -24,6 +26,7 @@
 
 pub mod candump;
 pub mod loopback;
+pub mod pcap;
 pub mod slcan;
 pub mod socketcan;
 pub mod twin;
