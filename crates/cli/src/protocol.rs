@@ -1,5 +1,7 @@
 //! `tessera protocol ...`: inspect the CAN protocol, export it for standard tools, decode logs.
 
+mod sample;
+
 use std::io::{BufRead, Write};
 use std::ops::RangeInclusive;
 use std::path::PathBuf;
@@ -59,6 +61,17 @@ pub(crate) enum ProtocolCmd {
         #[arg(short, long)]
         out: PathBuf,
     },
+    /// Record a short twin-module session with every kind of Tessera traffic (requests to a
+    /// node, a board and the segment, replies, refusals, bootloader traffic, firmware chunks)
+    /// as a `candump -L` log, to try the standard tools on.
+    Sample {
+        /// Log file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Unix time of bus-time zero, seconds (default: the wall clock at the start).
+        #[arg(long, value_parser = crate::slcan::unix_seconds_us)]
+        epoch: Option<u64>,
+    },
     /// Print the command table (code, name, flags, description) as Markdown.
     Commands,
     /// Explain one identifier (hexadecimal, e.g. 0C8A4C10).
@@ -117,6 +130,16 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
                 .with_context(|| format!("writing {}", out.display()))?;
             eprintln!(
                 "{packets} frames written to {}, {skipped} lines skipped",
+                out.display()
+            );
+            Ok(())
+        }
+        ProtocolCmd::Sample { out, epoch } => {
+            let f = std::fs::File::create(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let frames = sample::record(std::io::BufWriter::new(f), epoch)?;
+            eprintln!(
+                "{frames} frames of a twin module recorded in {}",
                 out.display()
             );
             Ok(())

@@ -7,6 +7,7 @@
 //! send. Unsolicited collision and fault reports need a robot driven into a neighbour or a
 //! failing axis, which a short session does not provoke.
 
+use std::collections::HashMap;
 use std::io::Write;
 use std::time::Duration;
 
@@ -18,22 +19,24 @@ use tessera_host::transport::twin::TwinTransport;
 use tessera_host::twin::{TwinConfig, TwinFocalPlane};
 use tessera_protocol::trajectory::TrajectoryBegin;
 use tessera_protocol::{
-    Accel, Address, AxisDrive, AxisSel, Axes, ConfigKey, IdentifyPage, JointAngle, LowPowerMode,
+    Accel, Address, Axes, AxisDrive, AxisSel, ConfigKey, IdentifyPage, JointAngle, LowPowerMode,
     Message, NodeId, Request, Seq, Speed, Trigger,
 };
 
 /// A recording session on segment 0 of a twin module.
 struct Session<W: Write + Send> {
     bus: Recorder<TwinTransport, W>,
-    seq: Seq,
+    /// The last sequence number used for each address (a host numbers requests per address).
+    seqs: HashMap<Address, Seq>,
     frames: usize,
 }
 
 impl<W: Write + Send> Session<W> {
     /// Sends one request and lets the bus run for `wait_ms` of virtual time.
     fn ask(&mut self, address: Address, request: Request, wait_ms: u64) -> Result<()> {
-        self.seq = self.seq.next();
-        let m = Message::request(address, self.seq, request)
+        let seq = self.seqs.entry(address).or_default();
+        *seq = seq.next();
+        let m = Message::request(address, *seq, request)
             .with_context(|| format!("building {request:?} for {address}"))?;
         self.send(&m)?;
         self.run(wait_ms)
@@ -81,7 +84,7 @@ pub(crate) fn record(out: impl Write + Send, epoch_us: Option<u64>) -> Result<us
     };
     let mut s = Session {
         bus,
-        seq: Seq::default(),
+        seqs: HashMap::new(),
         frames: 0,
     };
     // Let the boot windows end and every node reach its application.
