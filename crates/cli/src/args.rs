@@ -86,8 +86,6 @@ pub(crate) fn positive_fraction(s: &str) -> Result<f64, String> {
 }
 
 /// A trajectory slot number: 0 to the protocol's slot count minus one.
-// For `fleet play --slot`, whose module adopts it separately.
-#[allow(dead_code)]
 pub(crate) fn slot(s: &str) -> Result<u8, String> {
     let v: u64 = s
         .trim()
@@ -118,6 +116,18 @@ where
     } else {
         Err(format!("{v} is not a count of at least 1"))
     }
+}
+
+/// A configuration key by its name in the protocol (any case).
+pub(crate) fn config_key(s: &str) -> Result<ConfigKey, String> {
+    ConfigKey::ALL
+        .iter()
+        .find(|k| k.name().eq_ignore_ascii_case(s.trim()))
+        .copied()
+        .ok_or_else(|| {
+            let names: Vec<&str> = ConfigKey::ALL.iter().map(|k| k.name()).collect();
+            format!("unknown config key `{s}`; keys: {}", names.join(", "))
+        })
 }
 
 /// A value for a configuration key, checked against the range the protocol declares for it

@@ -5,6 +5,8 @@ use clap::Subcommand;
 use tessera_firmware::layout::{self, PageRange};
 use tessera_firmware::scenarios::{self, Bench};
 
+use crate::args;
+
 /// Firmware subcommands.
 #[derive(Subcommand)]
 pub(crate) enum FirmwareCmd {
@@ -14,9 +16,9 @@ pub(crate) enum FirmwareCmd {
     Scenarios,
     /// Datum one axis on a synthetic DC-link current trace; print the calibration found.
     Datum {
-        /// Hard stop position below the start angle, degrees (0-360).
-        #[arg(long, default_value_t = 123.4)]
-        stop_deg: f32,
+        /// Hard stop position below the start angle, degrees (0.5-360).
+        #[arg(long, default_value_t = 123.4, value_parser = args::finite_f64)]
+        stop_deg: f64,
     },
 }
 
@@ -75,7 +77,8 @@ pub(crate) fn run(cmd: FirmwareCmd) -> Result<()> {
                 ));
             }
             let mut b = Bench::new();
-            scenarios::datum_on_synthetic_trace(&mut b, stop_deg)
+            // Lossless enough: the range check above bounds it, the trace is in f32.
+            scenarios::datum_on_synthetic_trace(&mut b, stop_deg as f32)
                 .map_err(|e| anyhow!("datum: {e}"))?;
             let a = &b.pos.axes[0];
             println!(

@@ -33,12 +33,12 @@ pub(crate) struct PackArgs {
     /// Application binary (raw, starting with its vector table); `synthetic:N` makes a
     /// deterministic N-byte test body.
     pub(crate) body: String,
-    /// Version `major.minor.patch`.
-    #[arg(long)]
-    pub(crate) version: String,
-    /// Hardware id (default: the Tessera STM32G431 board, 0x0431).
-    #[arg(long, default_value = "0x0431")]
-    pub(crate) hardware_id: String,
+    /// Version `major.minor.patch` (major and minor 0-255, patch 0-65535).
+    #[arg(long, value_parser = parse_version)]
+    pub(crate) version: FirmwareVersion,
+    /// Hardware id, hexadecimal (default: the Tessera STM32G431 board, 0x0431).
+    #[arg(long, default_value = "0x0431", value_parser = hardware_id)]
+    pub(crate) hardware_id: u16,
     /// Output file.
     #[arg(short, long)]
     pub(crate) output: String,
@@ -189,35 +189,58 @@ fn outcome(rep: &UpdateReport) -> Result<()> {
     Ok(())
 }
 
-fn parse_version(s: &str) -> Result<FirmwareVersion> {
-    let p: Vec<&str> = s.split('.').collect();
+/// `--version`: `major.minor.patch` as the image header stores it.
+fn parse_version(s: &str) -> Result<FirmwareVersion, String> {
+    let p: Vec<&str> = s.trim().split('.').collect();
     if p.len() != 3 {
-        bail!("version `{s}` is not major.minor.patch");
+        return Err(format!("version `{s}` is not major.minor.patch"));
     }
-    let n = |x: &str| {
+    let n = |x: &str, max: u16| {
         x.parse::<u16>()
-            .with_context(|| format!("version part `{x}`"))
+            .ok()
+            .filter(|v| *v <= max)
+            .ok_or_else(|| format!("version `{s}`: `{x}` is not a number 0-{max}"))
     };
-    let (ma, mi, pa) = (n(p[0])?, n(p[1])?, n(p[2])?);
-    if ma > 255 || mi > 255 {
-        bail!("version `{s}`: major and minor must be 0-255");
-    }
+    let (ma, mi, pa) = (n(p[0], 255)?, n(p[1], 255)?, n(p[2], u16::MAX)?);
+    // Lossless: major and minor were checked to be at most 255.
     Ok(FirmwareVersion::new(ma as u8, mi as u8, pa))
+}
+
+/// `--hardware-id`: a 16-bit id, hexadecimal with or without `0x`.
+fn hardware_id(s: &str) -> Result<u16, String> {
+    let t = s.trim();
+    let digits = t
+        .strip_prefix("0x")
+        .or_else(|| t.strip_prefix("0X"))
+        .unwrap_or(t);
+    u16::from_str_radix(digits, 16)
+        .map_err(|_| format!("hardware id `{s}` is not a 16-bit hexadecimal number (e.g. 0x0431)"))
+}
+
+/// The body of `synthetic:N`: N deterministic bytes, at most the chip's whole flash (a larger
+/// image could never be installed, and the length is what a typo inflates).
+fn synthetic(n: &str) -> Result<Vec<u8>> {
+    let flash = tessera_firmware::layout::FLASH_SIZE as usize;
+    let len: usize = n
+        .trim()
+        .parse()
+        .map_err(|_| anyhow::anyhow!("synthetic length `{n}` is not a whole number of bytes"))?;
+    if len == 0 || len > flash {
+        bail!(
+            "synthetic length {len}: an application body is 1 to {flash} bytes (the STM32G431's \
+             whole flash)"
+        );
+    }
+    Ok(synthetic_body(len, 1))
 }
 
 /// Runs `tessera firmware pack`.
 pub(crate) fn pack(a: PackArgs) -> Result<()> {
     let body = match a.body.strip_prefix("synthetic:") {
-        Some(n) => synthetic_body(
-            n.parse()
-                .with_context(|| format!("synthetic length `{n}`"))?,
-            1,
-        ),
+        Some(n) => synthetic(n)?,
         None => std::fs::read(&a.body).with_context(|| format!("reading {}", a.body))?,
     };
-    let hw = u16::from_str_radix(a.hardware_id.trim_start_matches("0x"), 16)
-        .with_context(|| format!("hardware id `{}`", a.hardware_id))?;
-    let img = pack_image(&body, hw, parse_version(&a.version)?);
+    let img = pack_image(&body, a.hardware_id, a.version);
     std::fs::write(&a.output, &img).with_context(|| format!("writing {}", a.output))?;
     println!(
         "wrote {} ({} bytes, {} chunks)",

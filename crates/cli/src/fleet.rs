@@ -10,9 +10,9 @@ use tessera_host::engine::CommandError;
 use tessera_host::fleet::discovery::{discover_segment, hex, read_uid_map};
 use tessera_host::fleet::motion::{MotionReport, PlayRefused};
 use tessera_host::fleet::{FocalPlane, PerRobot};
-use tessera_planner::PlanFile;
 use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode, NodeId};
 
+use crate::args;
 use crate::host_bus::BusArgs;
 use crate::interrupt;
 
@@ -53,12 +53,15 @@ pub(crate) enum FleetCmd {
     },
     /// Move one robot to joint angles (no plan: only for a robot whose neighbours are clear);
     /// fails if it collides, ends braked or ends off the target.
+    #[command(allow_negative_numbers = true)]
     Goto {
         /// Robot index in the layout.
         robot: usize,
         /// Alpha joint angle, deg.
+        #[arg(value_parser = args::finite_f64)]
         alpha_deg: f64,
         /// Beta joint angle, deg.
+        #[arg(value_parser = args::finite_f64)]
         beta_deg: f64,
     },
     /// Play a plan (JSON from `tessera plan --out`): refused unless it was made for this
@@ -68,7 +71,7 @@ pub(crate) enum FleetCmd {
         /// The plan file.
         plan: std::path::PathBuf,
         /// Trajectory slot to store it in (0-49).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, value_parser = args::slot)]
         slot: u8,
     },
     /// Emergency stop: broadcast stop on every segment.
@@ -82,10 +85,13 @@ pub(crate) enum FleetCmd {
     },
     /// Currents, supply and temperatures of every robot.
     Telemetry,
-    /// Write one configuration value on every robot.
+    /// Write one configuration value on every robot (checked against the key's range, as the
+    /// firmware checks it, before anything is sent).
+    #[command(allow_negative_numbers = true)]
     Config {
         /// Key, e.g. MaxSpeed (see `tessera protocol commands` and the protocol docs).
-        key: String,
+        #[arg(value_parser = args::config_key)]
+        key: ConfigKey,
         /// Axis: alpha, beta or node.
         #[arg(value_enum)]
         axis: AxisArg,
@@ -123,6 +129,35 @@ pub(crate) enum AxisArg {
     Beta,
     /// Node-wide value.
     Node,
+}
+
+impl AxisArg {
+    /// The protocol's selector.
+    fn sel(self) -> AxisSel {
+        match self {
+            Self::Alpha => AxisSel::Alpha,
+            Self::Beta => AxisSel::Beta,
+            Self::Node => AxisSel::Node,
+        }
+    }
+}
+
+/// Refuses a configuration write the robots would refuse (a per-axis key for the node or the
+/// reverse, a value outside the key's range), before the buses open.
+fn check_config(key: ConfigKey, axis: AxisArg, value: i32) -> Result<()> {
+    if key.per_axis() == matches!(axis, AxisArg::Node) {
+        bail!(
+            "{} is {} value",
+            key.name(),
+            if key.per_axis() {
+                "a per-axis (alpha or beta)"
+            } else {
+                "a node-wide (node)"
+            }
+        );
+    }
+    key.validate(value).map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
 }
 
 /// Enter or leave.
@@ -282,18 +317,21 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
     // On the twin the robots boot without a datum: commission them (backlash compensation,
     // sequenced datum) unless this command is the datum itself or a first-boot discovery.
     let commission = !matches!(a.cmd, FleetCmd::Datum { .. } | FleetCmd::Discover { .. });
-    if let FleetCmd::Goto {
-        robot,
-        alpha_deg,
-        beta_deg,
-    } = a.cmd
-    {
-        // Before the buses open (on the twin that commissions every robot first).
-        check_target(
-            &a.bus.layout.build()?,
+    // Before the buses open (on the twin that commissions every robot first).
+    match &a.cmd {
+        FleetCmd::Goto {
             robot,
-            JointAngles::new(alpha_deg, beta_deg),
-        )?;
+            alpha_deg,
+            beta_deg,
+        } => check_target(
+            &a.bus.layout.build()?,
+            *robot,
+            JointAngles::new(*alpha_deg, *beta_deg),
+        )?,
+        FleetCmd::Config {
+            key, axis, value, ..
+        } => check_config(*key, *axis, *value)?,
+        _ => {}
     }
     // A signal while robots move (this command's motion, or the twin's commissioning datum)
     // stops every robot and ends the command (`crate::interrupt`).
@@ -413,31 +451,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             value,
             save,
         } => {
-            let Some(k) = ConfigKey::ALL
-                .iter()
-                .find(|k| k.name().eq_ignore_ascii_case(&key))
-                .copied()
-            else {
-                let names: Vec<&str> = ConfigKey::ALL.iter().map(|k| k.name()).collect();
-                bail!("unknown config key `{key}`; keys: {}", names.join(", "));
-            };
-            let axis = match axis {
-                AxisArg::Alpha => AxisSel::Alpha,
-                AxisArg::Beta => AxisSel::Beta,
-                AxisArg::Node => AxisSel::Node,
-            };
-            if k.per_axis() == (axis == AxisSel::Node) {
-                bail!(
-                    "{} is {} value",
-                    k.name(),
-                    if k.per_axis() {
-                        "a per-axis (alpha/beta)"
-                    } else {
-                        "a node-wide (node)"
-                    }
-                );
-            }
-            let r = fp.configure(k, axis, value, save);
+            let r = fp.configure(key, axis.sel(), value, save);
             summarize(&fp, "config", &r)
         }
         FleetCmd::LowPower { what } => {
@@ -501,10 +515,7 @@ fn discover(
 }
 
 fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let file =
-        PlanFile::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let file = crate::plan::read_plan_file(path)?;
     let played = fp.play(&file, slot);
     interrupt::stop_if_requested(fp)?;
     let (rep, upload_s) = match played {

@@ -12,8 +12,9 @@ use tessera_planner::{
     random_targets, read_poses_csv, read_targets_csv, verify,
 };
 
-use tessera_planner::verify::{Finding, Obstacle};
+use tessera_planner::verify::Finding;
 
+use crate::args;
 use crate::layout::load;
 
 /// Arguments of `tessera plan`.
@@ -102,7 +103,8 @@ struct MakeArgs {
     /// Write an SVG of the fibre paths.
     #[arg(long)]
     svg: Option<PathBuf>,
-    /// Write the per-robot status as CSV.
+    /// Write the per-robot status as CSV `robot,status,reason` (reached, parked, disabled or
+    /// blocked, with the reason).
     #[arg(long)]
     status: Option<PathBuf>,
     /// Deadlock effort of the priority schedule (0 = off; default 2).
@@ -132,7 +134,7 @@ pub(crate) struct BenchArgs {
     )]
     layouts: Vec<String>,
     /// Seeds per layout.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = args::positive_count::<u64>)]
     seeds: u64,
     /// First seed (seeds run from here: start configuration 100 + seed, targets 200 + seed),
     /// to check figures on seeds other than the benchmark's.
@@ -285,9 +287,15 @@ fn run_make(m: MakeArgs) -> anyhow::Result<()> {
         println!("wrote SVG {}", p.display());
     }
     if let Some(p) = &m.status {
-        let mut s = String::from("robot,status\n");
+        let mut s = String::from("robot,status,reason\n");
         for (i, st) in out.status.iter().enumerate() {
-            s.push_str(&format!("{i},{st:?}\n"));
+            let (word, why) = match st {
+                RobotStatus::Reached => ("reached", String::new()),
+                RobotStatus::Parked => ("parked", String::new()),
+                RobotStatus::Disabled => ("disabled", String::new()),
+                RobotStatus::Blocked(r) => ("blocked", format!("\"{r}\"")),
+            };
+            s.push_str(&format!("{i},{word},{why}\n"));
         }
         std::fs::write(p, s).with_context(|| format!("writing {}", p.display()))?;
     }
@@ -310,13 +318,7 @@ pub(crate) fn finding_text(f: &Finding) -> String {
     match f {
         Finding::Contact(c) => format!(
             "robot {} touches {} at t = {:.4} s (clearance {:.4} mm)",
-            c.robot,
-            match c.other {
-                Obstacle::Robot(j) => format!("robot {j}"),
-                Obstacle::Fiducial(k) => format!("fiducial {k}"),
-            },
-            c.time_s,
-            c.clearance_mm
+            c.robot, c.other, c.time_s, c.clearance_mm
         ),
         Finding::Shape(s) => format!("the plan does not fit the layout: {s}"),
         Finding::NotFinite { robot, axis } => {
@@ -394,7 +396,7 @@ fn report(out: &PlanOutcome) {
     let mut blocked: Vec<String> = Vec::new();
     for (i, st) in out.status.iter().enumerate() {
         if let RobotStatus::Blocked(r) = st {
-            blocked.push(format!("{i}: {r:?}"));
+            blocked.push(format!("robot {i}: {r}"));
         }
     }
     if !blocked.is_empty() {
@@ -429,9 +431,22 @@ fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
+/// Reads a plan file (`tessera plan --out`); an error names the file and says what is wrong
+/// with it.
+pub(crate) fn read_plan_file(path: &Path) -> anyhow::Result<PlanFile> {
+    PlanFile::from_json(&read(path)?).map_err(|e| match e {
+        // The planner files a malformed plan under its configuration errors: say what it is.
+        tessera_planner::PlanError::InvalidConfig(why) => anyhow::anyhow!(
+            "{} is not a plan file: {}",
+            path.display(),
+            why.trim_start_matches("plan file: ")
+        ),
+        e => anyhow::anyhow!("{}: {e}", path.display()),
+    })
+}
+
 fn run_verify(v: VerifyArgs) -> anyhow::Result<()> {
-    let file = PlanFile::from_json(&read(&v.plan)?)
-        .with_context(|| format!("reading plan {}", v.plan.display()))?;
+    let file = read_plan_file(&v.plan)?;
     let (layout, current, disabled) = current_state(&v.at, Some(&file))?;
     match &file.identity {
         Some(id) => {
@@ -464,7 +479,7 @@ fn run_verify(v: VerifyArgs) -> anyhow::Result<()> {
     );
     if let Some(c) = rep.first_contact {
         println!(
-            "first contact: t = {:.4} s, robot {} and {:?}, clearance {:.4} mm",
+            "first contact: t = {:.4} s, robot {} and {}, clearance {:.4} mm",
             c.time_s, c.robot, c.other, c.clearance_mm
         );
     }

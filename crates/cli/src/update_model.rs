@@ -248,7 +248,14 @@ fn simulate(image: &[u8], ids: &[NodeId], group: Address, loss: f64, seed: u64) 
     );
     let host_cpu_s = t0.elapsed().as_secs_f64();
     if !sim.finished {
-        bail!("the simulated update did not finish: {sim:?}");
+        bail!(
+            "the simulated update did not finish within the step limit: {} host frames and {} \
+             replies sent, {} frames lost, {} receive-FIFO overruns",
+            sim.host_frames,
+            sim.reply_frames,
+            sim.lost,
+            sim.overruns
+        );
     }
     let booted = driver
         .outcomes()
@@ -334,8 +341,13 @@ pub(crate) fn run(a: UpdateModelArgs) -> Result<()> {
             )?;
             if r.booted != 1 {
                 bail!(
-                    "simulated unicast update of {id} did not complete: {:?}",
-                    r.driver
+                    "simulated unicast update of {id} did not complete: {} verified, {} failed \
+                     after {} requests ({} timeouts, {} busy replies)",
+                    r.driver.verified,
+                    r.driver.failed,
+                    r.driver.requests,
+                    r.driver.timeouts,
+                    r.driver.busy_replies
                 );
             }
             bus += r.sim.bus_s();

@@ -5,76 +5,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 
-/// One bad input.
-struct Case {
-    args: &'static [&'static str],
-    code: i32,
-    fragment: &'static str,
-}
-
-const fn case(args: &'static [&'static str], code: i32, fragment: &'static str) -> Case {
-    Case {
-        args,
-        code,
-        fragment,
-    }
-}
-
-/// A fresh working directory per test (commands write their outputs to the current one).
-fn workdir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tessera-bad-input-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn tessera(dir: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_tessera"))
-        .args(args)
-        .current_dir(dir)
-        .env_remove("RUST_LOG")
-        .stdin(Stdio::null())
-        .output()
-        .unwrap()
-}
-
-/// Runs every case; collects every mismatch before failing, so one run lists them all.
-fn check(dir: &Path, cases: &[Case]) {
-    let mut wrong = Vec::new();
-    for c in cases {
-        let out = tessera(dir, c.args);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        let code = out.status.code();
-        let problem = if stderr.contains("panicked") {
-            Some("panicked".to_string())
-        } else if code != Some(c.code) {
-            Some(format!("exit status {code:?}, expected {}", c.code))
-        } else if !stderr.contains(c.fragment) {
-            Some(format!("message lacks `{}`", c.fragment))
-        } else if stderr.contains("{ ") && stderr.contains(" }") && !stderr.contains("Usage") {
-            Some("message prints a Debug structure".to_string())
-        } else {
-            None
-        };
-        if let Some(p) = problem {
-            wrong.push(format!(
-                "tessera {}: {p}\n  stderr: {}",
-                c.args.join(" "),
-                stderr.trim()
-            ));
-        }
-    }
-    assert!(
-        wrong.is_empty(),
-        "{} case(s) wrong:\n{}",
-        wrong.len(),
-        wrong.join("\n")
-    );
-}
+use common::{case, check, tessera, workdir};
 
 #[test]
 fn numeric_options_are_refused_outside_their_range() {
@@ -186,20 +123,26 @@ fn missing_and_malformed_files_are_errors_naming_the_file() {
     check(&dir, &cases);
 }
 
-/// The robots refuse what the protocol's ranges refuse, and a goto to a non-number or to a
-/// robot the layout lacks moves nothing (on the protocol-level simulation, which answers like
-/// the firmware). The per-robot reasons are listed on standard output; the error on standard
-/// error counts them.
+/// A configuration value or a go-to the robots would refuse is refused before the buses open,
+/// with the range the protocol declares (the firmware checks the same ranges).
 #[test]
-fn out_of_range_commands_are_refused_by_the_robots() {
+fn fleet_commands_are_checked_before_anything_is_sent() {
     let dir = workdir("robots");
     #[rustfmt::skip]
     let cases = [
-        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "alpha", "0"], 1, "failed"),
-        case(&["fleet", "--bus", "sim", "config", "BrownoutMv", "node", "5000",], 1, "failed"),
-        case(&["fleet", "--bus", "sim", "config", "NoSuchKey", "alpha", "1"], 1, "unknown config key"),
-        case(&["fleet", "--bus", "sim", "goto", "5", "nan", "30"], 1, "1 robot(s) failed"),
-        case(&["fleet", "--bus", "sim", "goto", "99999", "10", "30"], 1, "1 robot(s) failed"),
+        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "alpha", "0"], 1, "MaxSpeed = 0 is out of range: it must be 1 to 65500"),
+        case(&["fleet", "--bus", "sim", "config", "BrownoutMv", "node", "5000"], 1, "1700 to 3600 (mV)"),
+        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "node", "100"], 1, "MaxSpeed is a per-axis (alpha or beta) value"),
+        case(&["fleet", "--bus", "sim", "config", "BrownoutMv", "alpha", "3000"], 1, "BrownoutMv is a node-wide (node) value"),
+        case(&["fleet", "--bus", "sim", "config", "NoSuchKey", "alpha", "1"], 2, "unknown config key `NoSuchKey`"),
+        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "alpha", "99999999999"], 2, "invalid value"),
+        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "alpha", "fast"], 2, "invalid value"),
+        case(&["fleet", "--bus", "sim", "goto", "5", "nan", "30"], 2, "`nan` is not a finite number"),
+        case(&["fleet", "--bus", "sim", "goto", "5", "10", "inf"], 2, "`inf` is not a finite number"),
+        case(&["fleet", "--bus", "sim", "goto", "5", "-10", "30"], 1, "alpha -10 deg: outside the joint range [0, 360] deg"),
+        case(&["fleet", "--bus", "sim", "goto", "5", "10", "200"], 1, "outside the joint range"),
+        case(&["fleet", "--bus", "sim", "goto", "99999", "10", "30"], 1, "robot 99999: the layout `module` has robots 0..63"),
+        case(&["fleet", "--bus", "sim", "goto", "-1", "10", "30"], 2, "invalid value"),
     ];
     check(&dir, &cases);
 }
@@ -456,23 +399,36 @@ fn warnings_reach_standard_error_and_rust_log_is_read() {
     );
 }
 
-/// Bad inputs of commands whose modules adopt the typed parsers separately (`fleet play
-/// --slot`, `fleet goto`, `fleet config` before sending, `bench update-model`, `plan bench`,
-/// `firmware datum`). Run with `--ignored` to see which are still accepted.
+/// The typed parsers of the fleet, plan, update-model and firmware commands.
 #[test]
-#[ignore = "the fleet, plan, update-model and firmware commands adopt crate::args separately"]
 fn numeric_options_of_the_other_commands() {
     let dir = workdir("others");
     #[rustfmt::skip]
     let cases = [
         case(&["fleet", "--bus", "sim", "play", "p.json", "--slot", "50"], 2, "slot 50 does not exist"),
-        case(&["fleet", "--bus", "sim", "config", "MaxSpeed", "alpha", "0"], 1, "MaxSpeed = 0 is out of range"),
-        case(&["fleet", "--bus", "sim", "goto", "5", "nan", "30"], 2, "not a finite number"),
+        case(&["fleet", "--bus", "sim", "play", "p.json", "--slot=-1"], 2, "not a slot number (0-49)"),
         case(&["bench", "update-model", "--loss", "2"], 2, "not a probability"),
+        case(&["bench", "update-model", "--loss", "nan"], 2, "not a finite number"),
         case(&["bench", "update-model", "--segments", "0"], 2, "at least 1"),
         case(&["bench", "update-model", "--nodes", "0"], 2, "at least 1"),
+        case(&["bench", "update-model", "--unicast-sample", "0"], 2, "at least 1"),
         case(&["plan", "bench", "--seeds", "0"], 2, "at least 1"),
+        case(&["bench", "plan", "--seeds", "0"], 2, "at least 1"),
+        case(&["plan", "--effort", "x"], 2, "invalid value"),
         case(&["firmware", "datum", "--stop-deg", "nan"], 2, "not a finite number"),
+        case(&["firmware", "datum", "--stop-deg", "0"], 1, "--stop-deg 0 outside 0.5-360"),
+        case(&["firmware", "datum", "--stop-deg", "1000"], 1, "outside 0.5-360"),
+        case(&["firmware", "pack", "synthetic:10", "--version", "1.0", "-o", "a.tsfw"], 2, "version `1.0` is not major.minor.patch"),
+        case(&["firmware", "pack", "synthetic:10", "--version", "300.0.0", "-o", "a.tsfw"], 2, "`300` is not a number 0-255"),
+        case(&["firmware", "pack", "synthetic:10", "--version", "1.0.70000", "-o", "a.tsfw"], 2, "0-65535"),
+        case(&["firmware", "pack", "synthetic:10", "--version", "1.0.0", "--hardware-id", "zz", "-o", "a.tsfw"], 2, "not a 16-bit hexadecimal number"),
+        case(&["firmware", "pack", "synthetic:10", "--version", "1.0.0", "--hardware-id", "0x10000", "-o", "a.tsfw"], 2, "not a 16-bit"),
+        case(&["firmware", "pack", "synthetic:0", "--version", "1.0.0", "-o", "a.tsfw"], 1, "1 to 131072 bytes"),
+        case(&["firmware", "pack", "synthetic:99999999999999", "--version", "1.0.0", "-o", "a.tsfw"], 1, "1 to 131072 bytes"),
+        case(&["firmware", "pack", "synthetic:ten", "--version", "1.0.0", "-o", "a.tsfw"], 1, "not a whole number of bytes"),
+        case(&["protocol", "frame-time", "02800010#01", "--bitrate", "0"], 1, "--bitrate must be positive"),
+        case(&["slcan", "serve", "--poll-ms=-1"], 2, "invalid value"),
+        case(&["db", "calibration", "diff", "1", "2", "--limit", "x"], 2, "invalid value"),
     ];
     check(&dir, &cases);
 }

@@ -208,6 +208,45 @@ pub enum RobotStatus {
     Blocked(BlockReason),
 }
 
+impl std::fmt::Display for BlockReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::TargetOverlapsTarget(n) => write!(f, "its target overlaps robot {n}'s target"),
+            Self::TargetOverlapsFixed(n) => {
+                write!(
+                    f,
+                    "its target overlaps robot {n}, which is disabled or stuck"
+                )
+            }
+            Self::TargetInFiducial(n) => {
+                write!(f, "its target is inside fiducial {n}'s keep-out disk")
+            }
+            Self::TargetBlocksPark(n) => write!(
+                f,
+                "its target would block parked robot {n}, which has no other safe place"
+            ),
+            Self::CannotRetract => f.write_str("no collision-free way out of its pose was found"),
+            Self::CannotExtend => {
+                f.write_str("no collision-free way to its target was found (it waits folded)")
+            }
+            Self::HeldAfterVerification => {
+                f.write_str("the verifier flagged its motion, so it was held where it stood")
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for RobotStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Reached => f.write_str("reached"),
+            Self::Parked => f.write_str("parked"),
+            Self::Disabled => f.write_str("disabled"),
+            Self::Blocked(why) => write!(f, "blocked: {why}"),
+        }
+    }
+}
+
 /// Figures of one planning run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct PlanStats {

@@ -80,6 +80,37 @@ pub enum EventKind {
     Undecodable(String),
 }
 
+impl std::fmt::Display for EventKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        use tessera_protocol::Axes;
+        match self {
+            Self::Collision {
+                axes,
+                current_ma,
+                angle,
+            } => write!(
+                f,
+                "collision on {} at {:.3} deg ({current_ma} mA), braked",
+                match axes {
+                    Axes::Alpha => "alpha",
+                    Axes::Beta => "beta",
+                    Axes::Both => "both axes",
+                },
+                angle.to_deg()
+            ),
+            Self::Fault {
+                kind,
+                status,
+                detail,
+            } => write!(f, "fault {kind} (detail {detail}), status {status}"),
+            Self::LateReply { command, code } => {
+                write!(f, "late reply to {command} ({code})")
+            }
+            Self::Undecodable(what) => write!(f, "undecodable frame: {what}"),
+        }
+    }
+}
+
 /// An event with its time and sender.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Event {

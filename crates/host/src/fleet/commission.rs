@@ -218,7 +218,7 @@ impl FocalPlane {
         let mut ups = Vec::new();
         for &r in &unfolded {
             if let Some(RobotStatus::Blocked(why)) = out.status.get(r) {
-                rep.fail(r, "fold", format!("planner could not fold it: {why:?}"));
+                rep.fail(r, "fold", format!("planner could not fold it: {why}"));
                 continue;
             }
             if let Some(t) = out.plan.trajectories.get(r) {

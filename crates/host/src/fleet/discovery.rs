@@ -189,10 +189,12 @@ pub fn read_uid_map(text: &str) -> Result<BTreeMap<u16, HashMap<[u8; 12], NodeId
             return Err(bad("expected uid,segment,module,board,positioner"));
         }
         let uid = parse_uid(f[0]).ok_or_else(|| bad("UID is not 24 hex digits"))?;
-        let num = |k: usize| f[k].parse::<u16>().map_err(|_| bad("not a number"));
-        let seg = num(1)?;
-        let node = NodeId::new(num(2)? as u8, num(3)? as u8, num(4)? as u8)
-            .map_err(|e| bad(&e.to_string()))?;
+        let seg = f[1]
+            .parse::<u16>()
+            .map_err(|_| bad("segment is not a number 0-65535"))?;
+        // A u8 parse: `300` is refused, not wrapped to 44.
+        let part = |k: usize| f[k].parse::<u8>().map_err(|_| bad("not a number 0-255"));
+        let node = NodeId::new(part(2)?, part(3)?, part(4)?).map_err(|e| bad(&e.to_string()))?;
         out.entry(seg).or_default().insert(uid, node);
     }
     Ok(out)

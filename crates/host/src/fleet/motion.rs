@@ -232,7 +232,7 @@ impl FocalPlane {
                     time_s: ev.time.as_secs_f64(),
                 },
                 EventKind::Fault { kind, detail, .. } => {
-                    Problem::Fault(format!("{kind:?} (detail {detail})"))
+                    Problem::Fault(format!("{kind} (detail {detail})"))
                 }
                 _ => continue,
             };

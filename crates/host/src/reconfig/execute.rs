@@ -300,7 +300,7 @@ impl Loop<'_> {
                     let _ = e.request_many(&stops);
                     hits.push((
                         r,
-                        format!("{:?} at {:.3} s", ev.kind, ev.time.as_secs_f64()),
+                        format!("{} at {:.3} s", ev.kind, ev.time.as_secs_f64()),
                         stops.len(),
                     ));
                 }

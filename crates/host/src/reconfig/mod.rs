@@ -207,7 +207,7 @@ pub fn reconfigure(
             lp.fail(
                 r,
                 "plan",
-                format!("planner could not reach the target: {why:?}"),
+                format!("planner could not reach the target: {why}"),
             );
         }
     }

@@ -284,7 +284,7 @@ pub fn wrap_plan(
             (Some(tessera_planner::RobotStatus::Blocked(why)), _) => {
                 blocked.push((
                     r,
-                    format!("wrap across the alpha range end blocked: {why:?}"),
+                    format!("wrap across the alpha range end blocked: {why}"),
                 ));
             }
             (_, Some(t)) => {

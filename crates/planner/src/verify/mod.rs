@@ -54,6 +54,15 @@ pub enum Obstacle {
     Fiducial(usize),
 }
 
+impl std::fmt::Display for Obstacle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Robot(j) => write!(f, "robot {j}"),
+            Self::Fiducial(k) => write!(f, "fiducial {k}"),
+        }
+    }
+}
+
 /// A contact (or a clearance below the configured minimum).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Contact {
