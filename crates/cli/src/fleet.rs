@@ -341,7 +341,9 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
     );
     let section =
         (moves || (commission && a.bus.bus == "twin")).then(|| interrupt::stoppable("fleet"));
-    let (_sim, mut fp) = a.bus.open(commission)?;
+    // `discover` is first light itself: the twin's nodes are left unassigned for it.
+    let first_light = !matches!(a.cmd, FleetCmd::Discover { .. });
+    let (_sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
     let section = section.filter(|_| moves);
