@@ -153,10 +153,12 @@ fn print_report(rep: &UpdateReport) {
         );
     }
     println!(
-        "bus time {:.3} s (segments in parallel); raw limit per segment {:.3} s; {} nodes verified, {} failed",
+        "bus time {:.3} s (segments in parallel); raw limit per segment {:.3} s; {} of {} nodes \
+         verified (updated or already up to date), {} failed",
         rep.elapsed_s(),
         rep.raw_limit_s,
         rep.verified(),
+        rep.segments.iter().map(|s| s.nodes).sum::<usize>(),
         rep.failed()
     );
     let failed: Vec<(u16, &(tessera_protocol::NodeId, String))> = rep

@@ -1,20 +1,19 @@
 //! `tessera fleet ...`: fleet commands on every segment at once.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use tessera_geometry::JointAngles;
 use tessera_host::engine::CommandError;
-use tessera_host::fleet::discovery::{discover_segment, hex, read_uid_map};
 use tessera_host::fleet::motion::{MotionReport, PlayRefused};
 use tessera_host::fleet::{FocalPlane, PerRobot};
-use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode, NodeId};
+use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode};
 
-use crate::args;
 use crate::host_bus::BusArgs;
 use crate::interrupt;
+use crate::{args, discovery};
 
 /// `tessera fleet` options.
 #[derive(Debug, Args)]
@@ -343,9 +342,12 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         (moves || (commission && a.bus.bus == "twin")).then(|| interrupt::stoppable("fleet"));
     // `discover` is first light itself: the twin's nodes are left unassigned for it.
     let first_light = !matches!(a.cmd, FleetCmd::Discover { .. });
-    let (_sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
+    let (sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
+    if a.bus.first_boot && first_light {
+        discovery::first_boot(&sim, &mut fp)?;
+    }
     let section = section.filter(|_| moves);
     let failed = match a.cmd {
         FleetCmd::Status { all } => {
@@ -372,7 +374,9 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             }
             summarize(&fp, "status", &st)
         }
-        FleetCmd::Discover { uid_map, write_map } => discover(&mut fp, uid_map, write_map)?,
+        FleetCmd::Discover { uid_map, write_map } => {
+            discovery::discover(&mut fp, uid_map, write_map)?
+        }
         FleetCmd::Datum {
             axes: AxesArg::Both,
         } => {
@@ -466,54 +470,6 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         bail!("{failed} robot(s) failed (listed above); the others completed");
     }
     Ok(())
-}
-
-fn discover(
-    fp: &mut FocalPlane,
-    uid_map: Option<String>,
-    write_map: Option<String>,
-) -> Result<usize> {
-    let maps = match &uid_map {
-        Some(p) => {
-            read_uid_map(&std::fs::read_to_string(p).with_context(|| format!("reading {p}"))?)
-                .map_err(|e| anyhow::anyhow!("{p}: {e}"))?
-        }
-        None => BTreeMap::new(),
-    };
-    let reports = fp.fleet.each(|e| {
-        let map: HashMap<[u8; 12], NodeId> = maps.get(&e.segment).cloned().unwrap_or_default();
-        discover_segment(e, &map, &BTreeSet::new(), Duration::from_millis(2))
-    });
-    let mut out = String::from("uid,segment,module,board,positioner\n");
-    let mut problems = 0;
-    for (seg, r) in reports.into_iter().enumerate() {
-        let r = r?;
-        println!(
-            "segment {seg}: {} nodes assigned ({} from the map), {} probes, {:.2} s of bus time",
-            r.assigned.len(),
-            r.assigned.iter().filter(|d| d.from_map).count(),
-            r.probes,
-            r.elapsed_s
-        );
-        for p in &r.problems {
-            println!("  problem: {p}");
-        }
-        problems += r.problems.len();
-        for d in &r.assigned {
-            out.push_str(&format!(
-                "{},{seg},{},{},{}\n",
-                hex(&d.uid),
-                d.node.module(),
-                d.node.board(),
-                d.node.positioner()
-            ));
-        }
-    }
-    if let Some(p) = write_map {
-        std::fs::write(&p, out).with_context(|| format!("writing {p}"))?;
-        println!("wrote {p}");
-    }
-    Ok(problems)
 }
 
 fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> {

@@ -82,9 +82,10 @@ pub(crate) struct BusArgs {
     /// Simulation (`sim` only): fraction of frames one receiver misses (FIFO overrun).
     #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     pub(crate) rx_drop_rate: f64,
-    /// Simulation: nodes start unassigned and without datum, and stay so (first boot: run
-    /// `tessera fleet discover` yourself). Without it the twin's nodes still boot unassigned,
-    /// but discovery and node-id assignment run first, as at first light.
+    /// Simulation: nodes start unassigned and without datum (first boot): `fleet discover`
+    /// assigns them itself; any other command first runs discovery with the board-test
+    /// record, then proceeds without a datum (`reconfigure` datums them). Without it the
+    /// twin's nodes still boot unassigned, but first light assigns them and they are datumed.
     #[arg(long)]
     pub(crate) first_boot: bool,
     /// Twin: boot the nodes with their ids already in the firmware, skipping first-light

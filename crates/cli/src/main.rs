@@ -11,6 +11,7 @@ use clap::{ArgAction, Parser, Subcommand};
 mod args;
 mod bus_load;
 mod db;
+mod discovery;
 mod firmware;
 mod firmware_update;
 mod fleet;

@@ -176,6 +176,12 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     let (simulated, mut fp) = a.bus.open(true)?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
+    if a.bus.first_boot {
+        // Nodes without ids nor datum: assign them and datum them, then the loop proceeds.
+        crate::discovery::first_boot(&simulated, &mut fp)?;
+        crate::discovery::first_boot_datum(&simulated, &mut fp);
+        interrupt::stop_if_requested(&mut fp)?;
+    }
     let targets = match &a.targets {
         Some(p) => {
             let text =

@@ -269,3 +269,97 @@ fn fvc_measure_needs_the_bias_and_gain_unless_given() {
         );
     }
 }
+
+/// `--first-boot`: the nodes boot without ids; a command runs discovery and node-id assignment
+/// (ids from the board-test record) and proceeds, and what still cannot work says why (no
+/// datum yet), never "robot not answering".
+#[test]
+fn first_boot_assigns_the_ids_then_proceeds_or_says_why() {
+    let dir = workdir("first-boot");
+    let took = "first boot: discovery and node-id assignment: 63 of 63 robots took their ids (63 nodes found by UID, 63 ids from the board-test record)";
+    for bus in ["sim", "twin"] {
+        let out = ok(&dir, &["fleet", "--bus", bus, "--first-boot", "status"]);
+        assert!(out.contains(took), "{bus}: {out}");
+        assert!(out.contains("status: 63 of 63 robots ok"), "{bus}: {out}");
+    }
+    let out = tessera(
+        &dir,
+        &[
+            "fleet",
+            "--bus",
+            "sim",
+            "--first-boot",
+            "goto",
+            "5",
+            "10",
+            "30",
+        ],
+    );
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert_eq!(out.status.code(), Some(1), "{stdout}{stderr}");
+    assert!(
+        stdout.contains("goto: 0 of 1 robots ended where commanded"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("the axis has no datum yet: run a datum first"),
+        "{stdout}"
+    );
+    assert!(!stdout.contains("robot not answering"), "{stdout}");
+    // The loop datums the robots after the assignment, then runs on all of them.
+    let out = ok(
+        &dir,
+        &["reconfigure", "--bus", "sim", "--first-boot", "--out", "r"],
+    );
+    assert!(out.contains(took), "{out}");
+    assert!(out.contains("first boot: sequenced datum (alpha, then beta with the alphas aligned): 63 of 63 robots ready"), "{out}");
+    let last = out.lines().find(|l| l.starts_with("final: ")).unwrap();
+    let measured: usize = last
+        .split("robots with a target within 5 um (")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{last}"));
+    assert!((55..=63).contains(&measured), "{last}");
+}
+
+/// Every "N of M" counts every robot or node asked.
+#[test]
+fn counts_are_over_every_robot_asked() {
+    let dir = workdir("counts");
+    ok(
+        &dir,
+        &[
+            "firmware",
+            "pack",
+            "synthetic:4000",
+            "--version",
+            "9.0.0",
+            "-o",
+            "new.tsfw",
+        ],
+    );
+    #[rustfmt::skip]
+    ok(&dir, &["firmware", "pack", "synthetic:1000", "--version", "2.0.0", "--hardware-id", "0x1234", "-o", "hw.tsfw"]);
+    let out = ok(&dir, &["firmware", "update", "new.tsfw", "--bus", "sim"]);
+    assert!(out.contains("63 of 63 nodes verified"), "{out}");
+    let out = tessera(&dir, &["firmware", "update", "hw.tsfw", "--bus", "sim"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("0 of 63 nodes verified (updated or already up to date), 63 failed"),
+        "{stdout}"
+    );
+    // A go-to of one robot is one robot asked; a datum is every robot.
+    let out = ok(&dir, &["fleet", "--bus", "sim", "goto", "5", "10", "30"]);
+    assert!(
+        out.contains("goto: 1 of 1 robots ended where commanded"),
+        "{out}"
+    );
+    let out = ok(&dir, &["fleet", "--bus", "sim", "datum", "--axes", "alpha"]);
+    assert!(out.contains("datum: 63 of 63 robots"), "{out}");
+    let out = ok(&dir, &["fleet", "--bus", "sim", "positions", "-o", "p.csv"]);
+    assert!(out.contains("wrote 63 of 63 robots' joint angles"), "{out}");
+}

@@ -37,6 +37,7 @@ pub mod node;
 mod playback;
 mod segment;
 
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use rand::{Rng, SeedableRng};
@@ -241,6 +242,27 @@ impl SimFocalPlane {
         self.segments
             .get(i)
             .map(|s| s.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    /// The board-test record of every segment: UID -> the node id of the robot's place in the
+    /// layout (the commissioning map a factory writes when it tests the boards), for
+    /// first-boot discovery.
+    pub fn board_test_record(&self) -> Vec<HashMap<[u8; 12], NodeId>> {
+        self.segments
+            .iter()
+            .map(|s| {
+                let s = s.lock().unwrap_or_else(|e| e.into_inner());
+                s.robots()
+                    .iter()
+                    .zip(&s.nodes)
+                    .filter_map(|(&r, vp)| {
+                        let a = self.truth.robots.get(r)?.node?;
+                        let id = NodeId::new(a.module_in_segment, a.board, a.positioner).ok()?;
+                        Some((vp.uid, id))
+                    })
+                    .collect()
+            })
+            .collect()
     }
 
     /// True fibre positions of every robot of the layout, mm (`None` for robots that are not
