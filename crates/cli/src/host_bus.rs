@@ -120,6 +120,7 @@ pub(crate) struct BusArgs {
 }
 
 /// The simulated focal plane behind the buses, if any.
+#[allow(clippy::large_enum_variant)] // one value per process, never moved in a loop
 pub(crate) enum Simulated {
     /// Hardware: nothing simulated.
     None,
