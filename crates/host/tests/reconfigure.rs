@@ -177,7 +177,7 @@ fn a_collision_brakes_the_robot_stops_its_neighbours_and_the_rest_proceed() {
     assert_eq!(f.len(), 1, "{:?}", rep.failures);
     assert_eq!(f[0].stage, "move");
     assert!(
-        f[0].reason.contains("Collision") && f[0].reason.contains("neighbours stopped"),
+        f[0].reason.contains("collision on") && f[0].reason.contains("neighbours stopped"),
         "{}",
         f[0].reason
     );
