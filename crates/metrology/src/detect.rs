@@ -88,6 +88,15 @@ pub struct DetectConfig {
     pub min_sharpness: f64,
     /// Refuse images with more peaks than this (a light leak or a wrong exposure).
     pub max_peaks: usize,
+    /// A peak less than this fraction as high (above background) as a peak within
+    /// `satellite_radius_px` is a bump on that spot's wing (a scattered-light halo, photon
+    /// noise on a bright spot), not a spot, and is dropped; 0 keeps every peak. The idea of
+    /// SExtractor's deblending contrast (Bertin & Arnouts 1996, A&AS 117, 393: a branch must
+    /// hold `DEBLEND_MINCONT` = 0.5 % of the flux); 2 % of the peak height keeps a fibre next
+    /// to a fiducial (25 %) and a fibre of a tenth of its neighbour's throughput.
+    pub min_contrast: f64,
+    /// Radius of the contrast rule, px: the centroid's joint-fit radius plus a margin.
+    pub satellite_radius_px: f64,
 }
 
 impl Default for DetectConfig {
@@ -97,6 +106,8 @@ impl Default for DetectConfig {
             min_separation_px: 1.5,
             min_sharpness: 0.3,
             max_peaks: 2_000_000,
+            min_contrast: 0.02,
+            satellite_radius_px: 12.0,
         }
     }
 }
@@ -121,6 +132,19 @@ impl DetectConfig {
             "detect.min_sharpness",
             self.min_sharpness,
             "0..1",
+        )?;
+        check(
+            (0.0..1.0).contains(&self.min_contrast),
+            "detect.min_contrast",
+            self.min_contrast,
+            "0..1",
+        )?;
+        check(
+            self.satellite_radius_px.is_finite()
+                && (0.0..=100.0).contains(&self.satellite_radius_px),
+            "detect.satellite_radius_px",
+            self.satellite_radius_px,
+            "0..=100 px",
         )
     }
 }
@@ -201,7 +225,54 @@ pub fn find_peaks(
     let uncovered = uncover_spots(image, &peaks, background, k);
     peaks.extend(uncovered);
     let peaks = merge_saturated(image, peaks, saturation_adu as f32);
-    Ok(merge_close(peaks, config.min_separation_px, w, h))
+    let peaks = merge_close(peaks, config.min_separation_px, w, h);
+    Ok(drop_satellites(
+        peaks,
+        config.satellite_radius_px,
+        config.min_contrast,
+    ))
+}
+
+/// Drop PSF-like peaks far fainter than a PSF-like peak near them ([`DetectConfig::min_contrast`]).
+fn drop_satellites(peaks: Vec<Peak>, radius: f64, contrast: f64) -> Vec<Peak> {
+    if contrast <= 0.0 || radius <= 0.0 || peaks.len() < 2 {
+        return peaks;
+    }
+    let height = |p: &Peak| f64::from(p.value) - f64::from(p.background);
+    let spots: Vec<&Peak> = peaks
+        .iter()
+        .filter(|p| !p.flags.intersects(SpotFlags::SHARP))
+        .collect();
+    let cell = radius.ceil().max(1.0) as i64;
+    let key = |p: &Peak| (p.x as i64 / cell, p.y as i64 / cell);
+    let mut grid: std::collections::HashMap<(i64, i64), Vec<&Peak>> =
+        std::collections::HashMap::new();
+    for p in &spots {
+        grid.entry(key(p)).or_default().push(p);
+    }
+    let r2 = radius * radius;
+    let satellite = |p: &Peak| -> bool {
+        if p.flags.intersects(SpotFlags::SHARP) {
+            return false;
+        }
+        let (cx, cy) = key(p);
+        let h = height(p);
+        (cy - 1..=cy + 1)
+            .flat_map(|y| (cx - 1..=cx + 1).map(move |x| (x, y)))
+            .filter_map(|k| grid.get(&k))
+            .flatten()
+            .any(|q| {
+                let (dx, dy) = (q.x as f64 - p.x as f64, q.y as f64 - p.y as f64);
+                dx * dx + dy * dy <= r2 && contrast * height(q) > h
+            })
+    };
+    let drop: Vec<bool> = peaks.iter().map(satellite).collect();
+    peaks
+        .into_iter()
+        .zip(drop)
+        .filter(|(_, d)| !d)
+        .map(|(p, _)| p)
+        .collect()
 }
 
 /// A hot pixel or cosmic ray on a spot hides the spot's own maximum. For every sharp peak,

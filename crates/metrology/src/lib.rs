@@ -81,6 +81,7 @@ pub mod background;
 pub mod camera;
 pub mod centroid;
 pub mod crb;
+pub mod defects;
 pub mod detect;
 pub mod detector;
 pub mod error;

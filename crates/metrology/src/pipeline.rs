@@ -18,7 +18,7 @@ use crate::matching::{MatchConfig, MatchKind, RobotExpectation, assign};
 use crate::transform::TransformConfig;
 
 /// Every knob of the measurement, with defaults for the default camera.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MeasureConfig {
     /// Background mesh.
     pub background: BackgroundConfig,
@@ -34,6 +34,24 @@ pub struct MeasureConfig {
     pub matching: MatchConfig,
     /// When the fiducials say the image cannot be measured.
     pub acceptance: AcceptanceConfig,
+    /// Find dead columns in the image and fit spots on their live pixels only
+    /// ([`crate::defects`]). Default on; an image without one is measured unchanged.
+    pub mask_dead_columns: bool,
+}
+
+impl Default for MeasureConfig {
+    fn default() -> Self {
+        Self {
+            background: BackgroundConfig::default(),
+            detect: DetectConfig::default(),
+            centroid: CentroidConfig::default(),
+            fiducials: FiducialConfig::default(),
+            transform: TransformConfig::default(),
+            matching: MatchConfig::default(),
+            acceptance: AcceptanceConfig::default(),
+            mask_dead_columns: true,
+        }
+    }
 }
 
 /// The conditions under which the fiducials vouch for an image. A measurement is refused,
@@ -409,6 +427,18 @@ pub fn measure(
         });
     }
     check_field(image, camera, &request.fiducials, &config.acceptance)?;
+    let dead = if config.mask_dead_columns {
+        crate::defects::dead_columns(image, &camera.detector)
+    } else {
+        Vec::new()
+    };
+    let masked;
+    let image = if dead.is_empty() {
+        image
+    } else {
+        masked = crate::defects::mask_columns(image, &dead);
+        &masked
+    };
     let detected = detect_spots(image, &camera.detector, camera.psf.sigma_px(), config)?;
     let t3 = Instant::now();
     let usable_px: Vec<Option<[f64; 2]>> = detected
