@@ -69,6 +69,14 @@ pub struct FitConfig {
     pub max_scale_change: f64,
     /// Largest positive-approach offset, deg. Default 5.
     pub max_offset_deg: f64,
+    /// Prior 1-sigma of each gear scale around the prior model's value (a Gaussian prior term
+    /// of the least squares; `f64::INFINITY`: none). Default 3e-4. ASSUMPTION: the gear's
+    /// transmission error seen as a ratio error is a few 1e-4 (a tooth-count ratio is exact;
+    /// the twin draws +/- 2e-4). A campaign pins the alpha scale to ~1e-4 on its own (3.6 mm
+    /// lever over 340 deg) but the beta scale only to ~1e-3 (1.8 mm over 150 deg, 4 um of
+    /// turbulence per image): without the prior, the noise of the beta fit would be written
+    /// into the calibration.
+    pub gear_scale_prior_sigma: f64,
 }
 
 impl Default for FitConfig {
@@ -86,6 +94,7 @@ impl Default for FitConfig {
             max_centre_change_mm: 0.5,
             max_scale_change: 0.01,
             max_offset_deg: 5.0,
+            gear_scale_prior_sigma: 3e-4,
         }
     }
 }
@@ -163,6 +172,8 @@ struct Problem<'a> {
     base: [f64; MODEL_PARAMS],
     free: Vec<usize>,
     x: DVector<f64>,
+    /// `(column, prior value, prior sigma)` of each prior term (one residual row each).
+    priors: Vec<(usize, f64, f64)>,
 }
 
 impl Problem<'_> {
@@ -190,19 +201,27 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
 
     fn residuals(&self) -> Option<DVector<f64>> {
         let m = self.model();
-        let mut r = DVector::zeros(2 * self.used.len());
+        let rows = 2 * self.used.len();
+        let mut r = DVector::zeros(rows + self.priors.len());
         for (k, &i) in self.used.iter().enumerate() {
             let o = &self.obs[i];
             let f = m.fibre_mm(o.commanded, o.positive);
             r[2 * k] = (f[0] - o.measured_mm[0]) / self.sigma_mm[i];
             r[2 * k + 1] = (f[1] - o.measured_mm[1]) / self.sigma_mm[i];
         }
+        for (k, &(c, value, sigma)) in self.priors.iter().enumerate() {
+            r[rows + k] = (self.x[c] - value) / sigma;
+        }
         Some(r)
     }
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
         let m = self.model();
-        let mut j = DMatrix::zeros(2 * self.used.len(), self.free.len());
+        let rows = 2 * self.used.len();
+        let mut j = DMatrix::zeros(rows + self.priors.len(), self.free.len());
+        for (k, &(c, _, sigma)) in self.priors.iter().enumerate() {
+            j[(rows + k, c)] = 1.0 / sigma;
+        }
         for (k, &i) in self.used.iter().enumerate() {
             let o = &self.obs[i];
             let d = m.jacobian(o.commanded, o.positive);
@@ -271,6 +290,13 @@ pub fn fit_robot(
         .collect();
     let free = free_parameters(obs, cfg);
     let base = prior.to_array();
+    let priors = free
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| matches!(p, 6 | 7))
+        .filter(|_| cfg.gear_scale_prior_sigma.is_finite() && cfg.gear_scale_prior_sigma > 0.0)
+        .map(|(c, &p)| (c, base[p], cfg.gear_scale_prior_sigma))
+        .collect();
     let mut problem = Problem {
         obs,
         used: good.clone(),
@@ -278,6 +304,7 @@ pub fn fit_robot(
         base,
         x: DVector::from_iterator(free.len(), free.iter().map(|&i| base[i])),
         free,
+        priors,
     };
     let mut rejected = Vec::new();
     for _ in 0..=cfg.rejection_rounds {
@@ -322,6 +349,7 @@ fn outliers(p: &Problem<'_>, cfg: &FitConfig) -> Vec<usize> {
     let Some(r) = p.residuals() else {
         return Vec::new();
     };
+    // Observation rows only (the prior rows follow them).
     let norms: Vec<f64> = (0..p.used.len())
         .map(|k| r[2 * k].hypot(r[2 * k + 1]))
         .collect();

@@ -59,7 +59,11 @@ fn observe(truth: &RobotModel, n: usize, noise_um: f64, seed: u64) -> Vec<Observ
 #[test]
 fn noiseless_poses_give_the_truth() {
     let obs = observe(&truth(), 40, 0.0, 1);
-    let f = fit_robot(&prior(), &obs, &FitConfig::default()).unwrap();
+    let cfg = FitConfig {
+        gear_scale_prior_sigma: f64::INFINITY,
+        ..FitConfig::default()
+    };
+    let f = fit_robot(&prior(), &obs, &cfg).unwrap();
     let (a, b) = (f.model.to_array(), truth().to_array());
     for i in 0..MODEL_PARAMS {
         assert!(
@@ -112,6 +116,27 @@ fn noisy_fit_is_within_its_uncertainties() {
 }
 
 #[test]
+fn the_gear_scale_prior_keeps_a_poorly_seen_scale_near_nominal() {
+    // 10 um of noise: the beta scale alone would be known to ~2e-3; the prior holds it.
+    let mut t = truth();
+    t.gear_scale = [1.0, 1.0];
+    let (mut with, mut without) = (0.0, 0.0);
+    for seed in 0..10 {
+        let obs = observe(&t, 40, 10.0, seed);
+        let f = fit_robot(&prior(), &obs, &FitConfig::default()).unwrap();
+        with += (f.model.gear_scale[1] - 1.0).powi(2);
+        let free = FitConfig {
+            gear_scale_prior_sigma: f64::INFINITY,
+            ..FitConfig::default()
+        };
+        let g = fit_robot(&prior(), &obs, &free).unwrap();
+        without += (g.model.gear_scale[1] - 1.0).powi(2);
+    }
+    let (with, without) = ((with / 10.0).sqrt(), (without / 10.0).sqrt());
+    assert!(with < 3e-4 && without > 5e-4, "with {with}, without {without}");
+}
+
+#[test]
 fn outliers_are_rejected() {
     let mut obs = observe(&truth(), 40, 3.0, 7);
     obs[5].measured_mm[0] += 0.08;
@@ -161,7 +186,11 @@ fn unobservable_parameters_are_held() {
 #[test]
 fn database_rows_carry_the_play() {
     let obs = observe(&truth(), 40, 0.0, 1);
-    let f = fit_robot(&prior(), &obs, &FitConfig::default()).unwrap();
+    let cfg = FitConfig {
+        gear_scale_prior_sigma: f64::INFINITY,
+        ..FitConfig::default()
+    };
+    let f = fit_robot(&prior(), &obs, &cfg).unwrap();
     let c = to_calibration(&f, [1.0, 1.0]);
     c.validate().unwrap();
     assert!((c.value.alpha_backlash_deg - 0.45).abs() < 1e-6);

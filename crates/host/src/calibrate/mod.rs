@@ -27,6 +27,7 @@
 //! segment), the FVC's exposure and readout per image, and the host's CPU time for planning,
 //! measurement and fitting.
 
+pub mod backlash;
 pub mod pattern;
 mod step;
 
@@ -37,6 +38,7 @@ use tessera_geometry::JointAngles;
 use tessera_metrology::pipeline::MeasureConfig;
 use tessera_planner::PlannerConfig;
 
+pub use backlash::{PerRobotResult, read_backlash_compensation, write_backlash_compensation};
 pub use pattern::PatternConfig;
 
 use crate::fleet::FocalPlane;

@@ -8,10 +8,17 @@
 //! disabled or failed break the symmetry).
 //!
 //! Alpha sweeps up over the first half of the steps and down over the second, offset by half
-//! a step, so that every axis is seen approached from both sides at interleaved angles across
-//! its whole range (backlash and gear scale then separate). Beta sweeps up and down between its
-//! limits `beta_sweeps` times faster, so the beta angle varies independently of alpha (the two
-//! arm lengths and the two zeros separate).
+//! a step, across its whole range (gear scale and zero separate). Beta sweeps up and down
+//! between its limits `beta_sweeps` times, so the beta angle varies independently of alpha
+//! (the two arm lengths and the two zeros separate).
+//!
+//! The gear's play shows only in how a pose was approached, and the planner's paths do not
+//! choose that (a via-fold path ends every beta move unfolding, negative). So each step ends
+//! with its own final approach: the planner takes every robot to the pose offset by
+//! [`PatternConfig::approach_deg`] against the step's approach direction, and a common short
+//! move of every robot at once then covers the last stretch ([`PatternConfig::approach`]).
+//! The directions alternate so that each axis is approached each way on half the steps,
+//! independently of the other axis and of the sweeps.
 
 use tessera_geometry::JointAngles;
 
@@ -32,6 +39,13 @@ pub struct PatternConfig {
     /// falls 6 steps at a time while alpha climbs 18 and falls 18, so each alpha direction
     /// meets the whole beta range three times.
     pub beta_sweeps: usize,
+    /// Length of every step's final approach, deg. Default 3: twice the largest play the host
+    /// must expect (the twin's adversarial world draws 0.3-1.5 deg), so the gear always crosses
+    /// its play and ends pressed on the flank of the approach.
+    pub approach_deg: f64,
+    /// Speed of the final approach, deg/s. Default 10: a velocity step from rest well inside
+    /// the planner's 45 deg/s limit (`tessera_planner::MotionLimits`), 0.3 s for 3 deg.
+    pub approach_speed_deg_s: f64,
 }
 
 impl Default for PatternConfig {
@@ -41,6 +55,8 @@ impl Default for PatternConfig {
             alpha_deg: [10.0, 350.0],
             beta_deg: [20.0, 170.0],
             beta_sweeps: 3,
+            approach_deg: 3.0,
+            approach_speed_deg_s: 10.0,
         }
     }
 }
@@ -63,6 +79,14 @@ impl PatternConfig {
         }
         if self.beta_sweeps == 0 {
             return Err("beta_sweeps must be at least 1".into());
+        }
+        if !(self.approach_deg.is_finite() && self.approach_deg > 0.0)
+            || !(self.approach_speed_deg_s.is_finite() && self.approach_speed_deg_s > 0.0)
+        {
+            return Err(format!(
+                "the final approach must have a positive length and speed: {} deg at {} deg/s",
+                self.approach_deg, self.approach_speed_deg_s
+            ));
         }
         Ok(())
     }
@@ -90,6 +114,27 @@ impl PatternConfig {
                 JointAngles::new(alpha.clamp(a0, a1), beta)
             })
             .collect()
+    }
+}
+
+impl PatternConfig {
+    /// Whether step `k` approaches its pose positive, per axis (alpha, beta): alpha
+    /// alternates every step, beta every two, so the four combinations come in turn.
+    pub fn approach(&self, k: usize) -> [bool; 2] {
+        [k % 2 == 0, (k / 2) % 2 == 0]
+    }
+
+    /// Where the planner takes the robots at step `k`: `pose` offset by the approach length
+    /// against the step's approach directions.
+    pub fn pre_approach(&self, k: usize, pose: JointAngles) -> JointAngles {
+        let d = self.approach(k).map(|p| {
+            if p {
+                -self.approach_deg
+            } else {
+                self.approach_deg
+            }
+        });
+        JointAngles::new(pose.alpha_deg + d[0], pose.beta_deg + d[1])
     }
 }
 
@@ -128,6 +173,15 @@ mod tests {
             p.iter().map(f).fold(f64::MIN, f64::max) - p.iter().map(f).fold(f64::MAX, f64::min)
         };
         assert!(span(|j| j.alpha_deg) > 300.0 && span(|j| j.beta_deg) > 120.0);
+        let mut combos = [0; 4];
+        for k in 0..p.len() {
+            let [a, b] = cfg.approach(k);
+            combos[usize::from(a) * 2 + usize::from(b)] += 1;
+            let pre = cfg.pre_approach(k, p[k]);
+            let da = p[k].alpha_deg - pre.alpha_deg;
+            assert!((da.abs() - 3.0).abs() < 1e-12 && (da > 0.0) == a);
+        }
+        assert_eq!(combos, [9, 9, 9, 9]);
     }
 
     #[test]

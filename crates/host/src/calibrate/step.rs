@@ -7,7 +7,7 @@ use tessera_calibration::Observation;
 use tessera_geometry::{JointAngles, Point2};
 use tessera_metrology::pipeline::{MeasureRequest, RobotStatus as SpotStatus, measure};
 use tessera_planner::{
-    Plan, PlanRequest, RobotStatus as PlanStatus, VerifyConfig, WireGrid, plan, verify,
+    Plan, PlanRequest, RobotStatus as PlanStatus, VerifyConfig, Waypoint, WireGrid, plan, verify,
 };
 
 use super::{
@@ -94,9 +94,10 @@ impl<'a> Campaign<'a> {
             .collect()
     }
 
-    /// Plans the move of every robot still in to `pose`, on the wire grid, and verifies it
-    /// from where the robots stand; robots the verifier names are taken out and the step
-    /// planned again.
+    /// Plans the move of every robot still in to `pose` (to its pre-approach pose, then the
+    /// common final approach: [`super::pattern`]), on the wire grid, and verifies it from
+    /// where the robots stand; robots the verifier names are taken out and the step planned
+    /// again.
     fn verified_plan(
         &mut self,
         k: usize,
@@ -105,8 +106,9 @@ impl<'a> Campaign<'a> {
         let grid = WireGrid::default();
         for _ in 0..=REPLANS {
             let disabled = self.disabled();
+            let pre = self.cfg.pattern.pre_approach(k, pose);
             let targets: Vec<Option<JointAngles>> = (0..self.current.len())
-                .map(|r| (self.robots.calibrate[r] && !disabled[r]).then_some(pose))
+                .map(|r| (self.robots.calibrate[r] && !disabled[r]).then_some(pre))
                 .collect();
             let req = PlanRequest {
                 current: self.current.clone(),
@@ -115,7 +117,9 @@ impl<'a> Campaign<'a> {
             };
             let out = plan(&self.fp.layout, &req, &self.cfg.planner)
                 .map_err(|source| CampaignError::Plan { step: k, source })?;
-            let p = out.plan.quantize(&grid);
+            let mut p = out.plan;
+            self.append_approach(&mut p, &out.status, pose);
+            let p = p.quantize(&grid);
             let rep = verify(
                 &self.fp.layout,
                 &p,
@@ -144,6 +148,35 @@ impl<'a> Campaign<'a> {
         }
         // Nothing moves this step.
         Ok((Plan::hold(&self.current), Vec::new()))
+    }
+
+    /// Appends the final approach to `pose` after the plan's end to every robot that reached
+    /// its pre-approach pose: all of them at once, so their arms stay translated copies.
+    fn append_approach(&self, p: &mut Plan, status: &[PlanStatus], pose: JointAngles) {
+        let end = p.duration_s();
+        let pat = &self.cfg.pattern;
+        let t = end + pat.approach_deg / pat.approach_speed_deg_s;
+        for tr in &mut p.trajectories {
+            if !matches!(status.get(tr.robot), Some(PlanStatus::Reached)) {
+                continue;
+            }
+            for (axis, to) in [
+                (&mut tr.alpha, pose.alpha_deg),
+                (&mut tr.beta, pose.beta_deg),
+            ] {
+                let from = axis.end_deg();
+                if axis.end_time_s() < end {
+                    axis.waypoints.push(Waypoint {
+                        time_s: end,
+                        angle_deg: from,
+                    });
+                }
+                axis.waypoints.push(Waypoint {
+                    time_s: t,
+                    angle_deg: to,
+                });
+            }
+        }
     }
 
     /// Uploads, starts and checks `p`; returns the robots that moved and the bus times.
