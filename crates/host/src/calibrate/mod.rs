@@ -212,6 +212,17 @@ pub enum CampaignError {
         /// Why.
         source: tessera_planner::PlanError,
     },
+    /// The verifier rejected a step's plan for many robots at once: the pattern or a setting
+    /// is wrong for this plane, not one robot.
+    #[error("the verifier rejected step {step} for {robots} robots; first finding: {first}")]
+    Rejected {
+        /// The step.
+        step: usize,
+        /// Robots named.
+        robots: usize,
+        /// The first finding.
+        first: String,
+    },
 }
 
 /// Progress of a campaign, and the operator's stop.

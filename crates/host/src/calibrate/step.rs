@@ -21,6 +21,9 @@ use crate::reconfig::correct::last_directions;
 /// Times the verifier may take robots out and the step be planned again.
 const REPLANS: usize = 3;
 
+/// Rest before a step's final approach, s (a few of the wire grid's ticks).
+const APPROACH_DWELL_S: f64 = 0.05;
+
 /// A campaign under way.
 pub(super) struct Campaign<'a> {
     pub(super) fp: &'a mut FocalPlane,
@@ -130,16 +133,23 @@ impl<'a> Campaign<'a> {
             if rep.is_clean() {
                 return Ok((p, out.status));
             }
+            let moving = disabled.iter().filter(|d| !**d).count();
             let involved = rep.robots_involved();
+            if 4 * involved.len() > moving {
+                // Not a robot's trouble: the step itself is wrong.
+                return Err(CampaignError::Rejected {
+                    step: k,
+                    robots: involved.len(),
+                    first: format!("{:?}", rep.findings.first()),
+                });
+            }
             let mut took_out = false;
-            for r in involved {
-                if !disabled[r] {
-                    self.fail(
-                        r,
-                        "verify",
-                        format!("step {k}: the verifier rejected its move"),
-                    );
-                    took_out |= self.robots.calibrate[r];
+            for f in &rep.findings {
+                for r in f.robots() {
+                    if !disabled[r] && self.robots.calibrate[r] {
+                        self.fail(r, "verify", format!("step {k}: the verifier found {f:?}"));
+                        took_out = true;
+                    }
                 }
             }
             if !took_out {
@@ -153,9 +163,11 @@ impl<'a> Campaign<'a> {
     /// Appends the final approach to `pose` after the plan's end to every robot that reached
     /// its pre-approach pose: all of them at once, so their arms stay translated copies.
     fn append_approach(&self, p: &mut Plan, status: &[PlanStatus], pose: JointAngles) {
-        let end = p.duration_s();
+        // Every axis rests for `APPROACH_DWELL_S` first, so the approach's velocity step is
+        // from rest (the planner's own last segment may end at speed).
+        let start = p.duration_s() + APPROACH_DWELL_S;
         let pat = &self.cfg.pattern;
-        let t = end + pat.approach_deg / pat.approach_speed_deg_s;
+        let end = start + pat.approach_deg / pat.approach_speed_deg_s;
         for tr in &mut p.trajectories {
             if !matches!(status.get(tr.robot), Some(PlanStatus::Reached)) {
                 continue;
@@ -165,14 +177,12 @@ impl<'a> Campaign<'a> {
                 (&mut tr.beta, pose.beta_deg),
             ] {
                 let from = axis.end_deg();
-                if axis.end_time_s() < end {
-                    axis.waypoints.push(Waypoint {
-                        time_s: end,
-                        angle_deg: from,
-                    });
-                }
                 axis.waypoints.push(Waypoint {
-                    time_s: t,
+                    time_s: start,
+                    angle_deg: from,
+                });
+                axis.waypoints.push(Waypoint {
+                    time_s: end,
                     angle_deg: to,
                 });
             }
