@@ -133,7 +133,10 @@ fn the_gear_scale_prior_keeps_a_poorly_seen_scale_near_nominal() {
         without += (g.model.gear_scale[1] - 1.0).powi(2);
     }
     let (with, without) = ((with / 10.0).sqrt(), (without / 10.0).sqrt());
-    assert!(with < 3e-4 && without > 5e-4, "with {with}, without {without}");
+    assert!(
+        with < 3e-4 && without > 5e-4,
+        "with {with}, without {without}"
+    );
 }
 
 #[test]

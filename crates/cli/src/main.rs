@@ -10,6 +10,7 @@ use clap::{ArgAction, Parser, Subcommand};
 
 mod args;
 mod bus_load;
+mod calibrate;
 mod db;
 mod firmware;
 mod firmware_update;
@@ -60,6 +61,9 @@ enum Command {
     Twin(twin::TwinCmd),
     /// The main job: reconfigure the focal plane in closed loop (simulated by default).
     Reconfigure(reconfigure::ReconfigureArgs),
+    /// Calibration campaign: every robot through a pattern of poses, the FVC imaging each
+    /// step; each robot's fit written to the robot database as a new calibration version.
+    Calibrate(calibrate::CalibrateArgs),
     /// Fleet control: status, discovery, datum, go-to, stop, telemetry, config, low power.
     Fleet(fleet::FleetArgs),
     /// Segment capacity analysis from the protocol's real frame sizes.
@@ -120,6 +124,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Firmware(FirmwareGroup::Update(a)) => firmware_update::update(a),
         Command::Firmware(FirmwareGroup::Pack(a)) => firmware_update::pack(a),
         Command::Reconfigure(a) => reconfigure::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Fleet(a) => fleet::run(a),
         Command::BusLoad(a) => bus_load::run(a),
         Command::Layout(a) => layout::run(a),

@@ -87,6 +87,13 @@ pub(crate) struct ReconfigureArgs {
     /// instead of from the commissioning datum pose (the night's first field, the default).
     #[arg(long)]
     pub(crate) previous_seed: Option<u64>,
+    /// Robot database (docs/calibration.md): the current calibration of every robot for the
+    /// kinematics and the planner, each robot's fitted backlash written to its firmware before
+    /// the datum, its gear scale on the blind move; disabled and offline robots are fixed
+    /// obstacles, never commanded. Without it, the nominal calibration and the catalogue
+    /// backlash.
+    #[arg(long, value_name = "PATH")]
+    pub(crate) db: Option<PathBuf>,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -122,8 +129,8 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
-    let (simulated, mut fp) = a.bus.open(true)?;
-    let targets = match &a.targets {
+    let (simulated, mut fp) = a.bus.open(a.db.is_none())?;
+    let mut targets = match &a.targets {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -146,6 +153,18 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     camera.turbulence.validate()?;
     camera.camera.exposure.fibre_flux_e_per_s = a.fibre_flux;
     camera.camera.exposure.fiducial_flux_e_per_s = 4.0 * a.fibre_flux;
+    // After the targets and the camera (both from the nominal model, so a run with and without
+    // the database aims at the same points through the same camera).
+    let from_db = match &a.db {
+        Some(p) => Some(crate::calibrate::use_database(
+            p,
+            &a.bus,
+            &simulated,
+            &mut fp,
+            &mut targets,
+        )?),
+        None => None,
+    };
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn tessera_host::reconfig::FiberViewCamera = match &simulated {
@@ -192,6 +211,10 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             move_sigma_um: a.move_sigma_um,
             ..EstimatorConfig::default()
         },
+        fixed: from_db.as_ref().map_or_else(Vec::new, |d| d.fixed.clone()),
+        gear_scale: from_db
+            .as_ref()
+            .map_or_else(Vec::new, |d| d.gear_scale.clone()),
         ..ReconfigConfig::default()
     };
     let bar = ProgressBar::new_spinner();

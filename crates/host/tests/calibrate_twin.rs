@@ -102,7 +102,7 @@ fn a_campaign_on_the_adversarial_module_learns_every_robot() {
         .iter()
         .enumerate()
         .filter_map(|(r, o)| match o {
-            RobotOutcome::Fitted(f) => Some((r, f)),
+            RobotOutcome::Fitted(f) => Some((r, f.as_ref())),
             _ => None,
         })
         .collect();

@@ -106,7 +106,7 @@ impl CampaignRobots {
 #[derive(Debug, Clone, PartialEq)]
 pub enum RobotOutcome {
     /// Its fit.
-    Fitted(RobotFit),
+    Fitted(Box<RobotFit>),
     /// It failed: the stage (`plan`, `verify`, `move`, `measure`, `fit`, ...) and why.
     Failed {
         /// Where.
@@ -315,7 +315,7 @@ fn fit_one(
 ) -> RobotOutcome {
     let points: Vec<Observation> = obs.iter().map(|(_, o)| *o).collect();
     match fit_robot(&RobotModel::from_geometry(prior), &points, &cfg.fit) {
-        Ok(f) => RobotOutcome::Fitted(f),
+        Ok(f) => RobotOutcome::Fitted(Box::new(f)),
         Err(e) => RobotOutcome::Failed {
             stage: "fit".into(),
             reason: e.to_string(),

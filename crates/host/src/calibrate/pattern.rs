@@ -80,9 +80,8 @@ impl PatternConfig {
         if self.beta_sweeps == 0 {
             return Err("beta_sweeps must be at least 1".into());
         }
-        if !(self.approach_deg.is_finite() && self.approach_deg > 0.0)
-            || !(self.approach_speed_deg_s.is_finite() && self.approach_speed_deg_s > 0.0)
-        {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(self.approach_deg) && positive(self.approach_speed_deg_s)) {
             return Err(format!(
                 "the final approach must have a positive length and speed: {} deg at {} deg/s",
                 self.approach_deg, self.approach_speed_deg_s
@@ -121,7 +120,7 @@ impl PatternConfig {
     /// Whether step `k` approaches its pose positive, per axis (alpha, beta): alpha
     /// alternates every step, beta every two, so the four combinations come in turn.
     pub fn approach(&self, k: usize) -> [bool; 2] {
-        [k % 2 == 0, (k / 2) % 2 == 0]
+        [k.is_multiple_of(2), (k / 2).is_multiple_of(2)]
     }
 
     /// Where the planner takes the robots at step `k`: `pose` offset by the approach length
@@ -174,11 +173,11 @@ mod tests {
         };
         assert!(span(|j| j.alpha_deg) > 300.0 && span(|j| j.beta_deg) > 120.0);
         let mut combos = [0; 4];
-        for k in 0..p.len() {
+        for (k, pose) in p.iter().enumerate() {
             let [a, b] = cfg.approach(k);
             combos[usize::from(a) * 2 + usize::from(b)] += 1;
-            let pre = cfg.pre_approach(k, p[k]);
-            let da = p[k].alpha_deg - pre.alpha_deg;
+            let pre = cfg.pre_approach(k, *pose);
+            let da = pose.alpha_deg - pre.alpha_deg;
             assert!((da.abs() - 3.0).abs() < 1e-12 && (da > 0.0) == a);
         }
         assert_eq!(combos, [9, 9, 9, 9]);

@@ -249,9 +249,9 @@ impl<'a> Campaign<'a> {
             }
             if let Some(t) = p.trajectories.get(*r) {
                 let d = last_directions(t);
-                for a in 0..2 {
-                    if d[a] != 0.0 {
-                        self.positive[*r][a] = d[a] > 0.0;
+                for (pos, d) in self.positive[*r].iter_mut().zip(d) {
+                    if d != 0.0 {
+                        *pos = d > 0.0;
                     }
                 }
             }

@@ -96,6 +96,14 @@ pub struct ReconfigConfig {
     /// the host software to pipeline target assignment and correction without additional
     /// communication overhead". The preload's time is reported apart from the total.
     pub preload_blind: bool,
+    /// Robots that are fixed obstacles (the robot database's disabled and offline robots):
+    /// never uploaded to, armed or started, and planned around at the pose they report.
+    /// Empty: none.
+    pub fixed: Vec<bool>,
+    /// Per robot, joint motion per commanded motion (alpha, beta), from the calibration
+    /// (`tessera_calibration`'s gear scale): the blind move's joint targets are divided by it,
+    /// so the true joints land where the kinematics want them. Empty: 1 for every robot.
+    pub gear_scale: Vec<[f64; 2]>,
 }
 
 impl ReconfigConfig {
@@ -126,6 +134,8 @@ impl Default for ReconfigConfig {
             correct_above_um: 1.0,
             last_wrap_iteration: 1,
             preload_blind: true,
+            fixed: Vec::new(),
+            gear_scale: Vec::new(),
         }
     }
 }
@@ -166,6 +176,7 @@ pub fn reconfigure(
 ) -> Result<ReconfigReport, ReconfigError> {
     let n = fp.layout.robots.len();
     let (mut lp, joint_targets) = Loop::open(fp, cfg, targets)?;
+    let joint_targets = from_database(&mut lp, cfg, joint_targets);
     // The host's working model: the layout's calibration, with each robot's centre moved to
     // where the estimate says its fibre is (see `correct::learn_offset`).
     let mut model = lp.fp.layout.clone();
@@ -348,6 +359,7 @@ pub fn blind_move(
     cfg: &ReconfigConfig,
 ) -> Result<BlindMove, ReconfigError> {
     let (mut lp, joint_targets) = Loop::open(fp, cfg, targets)?;
+    let joint_targets = from_database(&mut lp, cfg, joint_targets);
     let req = lp.blind_request(&joint_targets);
     let out = plan(&lp.fp.layout, &req, &cfg.planner)?;
     let (_, m) = lp.execute(&out.plan, 0, &mut Quiet, 0);
@@ -356,6 +368,35 @@ pub fn blind_move(
         motion_s: m.motion_s,
         failures: lp.failures.into_values().collect(),
     })
+}
+
+/// What the robot database asks of the loop ([`ReconfigConfig::fixed`],
+/// [`ReconfigConfig::gear_scale`]): fixed robots leave the loop before anything moves; every
+/// joint target is divided by its axis's gear scale (kept inside the joint range).
+fn from_database(
+    lp: &mut Loop<'_>,
+    cfg: &ReconfigConfig,
+    mut joint_targets: Vec<Option<tessera_geometry::JointAngles>>,
+) -> Vec<Option<tessera_geometry::JointAngles>> {
+    for (r, fixed) in cfg.fixed.iter().enumerate() {
+        if *fixed && r < joint_targets.len() {
+            lp.fail(
+                r,
+                "database",
+                "a fixed obstacle (disabled or offline in the robot database): not commanded"
+                    .into(),
+            );
+            joint_targets[r] = None;
+        }
+    }
+    let ranges = lp.fp.layout.instrument.joint_ranges;
+    for (t, s) in joint_targets.iter_mut().zip(&cfg.gear_scale) {
+        if let (Some(j), true) = (t.as_mut(), s.iter().all(|x| x.is_finite() && *x > 0.0)) {
+            j.alpha_deg = (j.alpha_deg / s[0]).clamp(ranges.alpha_min_deg, ranges.alpha_max_deg);
+            j.beta_deg = (j.beta_deg / s[1]).clamp(ranges.beta_min_deg, ranges.beta_max_deg);
+        }
+    }
+    joint_targets
 }
 
 /// Emergency stop of the whole focal plane (for a Ctrl-C during a reconfiguration).
