@@ -14,7 +14,6 @@ use tessera_host::calibrate::{
     run_campaign,
 };
 use tessera_host::reconfig::{FiberViewCamera, FvcModel, SimFvc, TwinFvc};
-use tessera_metrology::turbulence::Turbulence;
 use tessera_store::{NewVersion, Timestamp};
 
 use crate::args;
@@ -44,12 +43,11 @@ pub(crate) struct CalibrateArgs {
     /// FVC exposure plus readout, s.
     #[arg(long, default_value_t = 2.0, value_parser = args::positive_seconds)]
     pub(crate) fvc_time_s: f64,
-    /// Simulation: dome turbulence, RMS um per axis (DESI: 3-8 um).
-    #[arg(long, default_value_t = 4.0, value_parser = args::non_negative_f64)]
-    pub(crate) turbulence_um: f64,
-    /// Simulation: electrons per second from one back-lit fibre (fiducials get 4x).
-    #[arg(long, default_value_t = tessera_host::reconfig::LOOP_FIBRE_FLUX_E_PER_S, value_parser = args::positive_f64)]
-    pub(crate) fibre_flux: f64,
+    /// Simulation: electrons per second from one back-lit fibre (fiducials get 4x). Default:
+    /// the world's, as `tessera reconfigure` (adversarial: DESI's 10,000 through the twin's
+    /// true camera; ideal: 100,000 through the metrology's model).
+    #[arg(long, value_parser = args::positive_f64)]
+    pub(crate) fibre_flux: Option<f64>,
     /// Tag of the new calibration version.
     #[arg(long)]
     pub(crate) tag: Option<String>,
@@ -87,17 +85,15 @@ impl CampaignProgress for Bars {
     }
 }
 
-/// The camera of the simulated plane, with the command's turbulence and flux.
-fn camera(a: &CalibrateArgs, layout: &tessera_geometry::Layout) -> Result<FvcModel> {
-    let mut camera = FvcModel::covering_layout(layout, a.bus.seed ^ 0xCA1B_0000);
-    camera.turbulence = Turbulence {
-        rms_um: a.turbulence_um,
-        ..Turbulence::default()
-    };
-    camera.turbulence.validate()?;
-    camera.camera.exposure.fibre_flux_e_per_s = a.fibre_flux;
-    camera.camera.exposure.fiducial_flux_e_per_s = 4.0 * a.fibre_flux;
-    Ok(camera)
+/// The camera of the simulated plane: the reconfiguration loop's for the world (its own
+/// noise seed), with the command's flux.
+fn camera(a: &CalibrateArgs, layout: &tessera_geometry::Layout) -> FvcModel {
+    let mut camera = FvcModel::for_world(layout, a.bus.seed ^ 0xCA1B_0000, a.bus.world);
+    camera.set_fibre_flux(
+        a.fibre_flux
+            .unwrap_or_else(|| tessera_host::reconfig::default_fibre_flux(a.bus.world)),
+    );
+    camera
 }
 
 /// What `tessera reconfigure --db` takes from the robot database for the loop.
@@ -163,7 +159,7 @@ pub(crate) fn run(a: CalibrateArgs) -> Result<()> {
     let fixed = db.fixed();
     let (simulated, mut fp) = a.bus.open(false)?;
     let mut commissioned = vec![true; layout.robots.len()];
-    if let Simulated::Twin(t) = &simulated {
+    if let (Simulated::Twin(t), false) = (&simulated, a.bus.first_boot) {
         let catalogue = a
             .bus
             .backlash_comp_deg
@@ -204,7 +200,7 @@ pub(crate) fn run(a: CalibrateArgs) -> Result<()> {
         a.poses,
         a.exposures
     );
-    let fvc_model = camera(&a, &layout)?;
+    let fvc_model = camera(&a, &layout);
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn FiberViewCamera = match &simulated {
@@ -234,7 +230,7 @@ pub(crate) fn run(a: CalibrateArgs) -> Result<()> {
         bar,
         start: Instant::now(),
     };
-    let guard = crate::interrupt::stoppable();
+    let guard = crate::interrupt::stoppable("calibrate");
     let report = run_campaign(&mut fp, fvc, &robots, &cfg, &mut progress)?;
     drop(guard);
     progress.bar.finish_and_clear();
@@ -243,7 +239,7 @@ pub(crate) fn run(a: CalibrateArgs) -> Result<()> {
         truth::print(t, &report, &robots.compensation_deg);
     }
     if report.stopped {
-        crate::interrupt::check()?;
+        crate::interrupt::stop_if_requested(&mut fp)?;
     }
     if a.dry_run {
         println!("--dry-run: nothing written");

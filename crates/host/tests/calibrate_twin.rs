@@ -41,7 +41,7 @@ fn campaign(seed: u64) -> (TwinFocalPlane, FocalPlane, CampaignReport) {
     assert_eq!(rep.ok_count(), 63, "{:?}", rep.failures());
     let mut fvc = TwinFvc {
         plane: tw.plane.clone(),
-        camera: FvcModel::covering_layout(&layout, seed ^ 0xCA1B),
+        camera: FvcModel::for_world(&layout, seed ^ 0xCA1B, World::Adversarial),
     };
     let robots = CampaignRobots::all(63, COMPENSATION_DEG);
     let out = run_campaign(
@@ -69,8 +69,8 @@ struct Errors {
 
 fn errors(tw: &TwinFocalPlane, fits: &[(usize, &RobotFit)]) -> Errors {
     let nominal = tessera_twin::BoardConfig::default().axes;
-    let parts = tessera_host::transport::twin::lock(&tw.plane).true_axis_params();
-    let play = tw.true_backlash_deg();
+    let (truth, parts, play) =
+        tw.with_oracle(|o| (o.calibrations(), o.axis_params(), o.backlash_deg()));
     let mut e = Errors {
         centre_um: Vec::new(),
         arm_um: Vec::new(),
@@ -78,7 +78,7 @@ fn errors(tw: &TwinFocalPlane, fits: &[(usize, &RobotFit)]) -> Errors {
         scale_ppm: Vec::new(),
     };
     for &(r, f) in fits {
-        let t = tw.truth.robots[r].calibration;
+        let t = truth[r];
         let m = &f.model;
         e.centre_um.push((m.centre_mm[0] - t.centre_mm.x_mm) * 1e3);
         e.centre_um.push((m.centre_mm[1] - t.centre_mm.y_mm) * 1e3);
@@ -135,8 +135,7 @@ fn a_campaign_on_the_adversarial_module_learns_every_robot() {
         rms(&fit_rms)
     );
     let nominal = tessera_twin::BoardConfig::default().axes;
-    let parts = tessera_host::transport::twin::lock(&tw.plane).true_axis_params();
-    let play = tw.true_backlash_deg();
+    let (parts, play) = tw.with_oracle(|o| (o.axis_params(), o.backlash_deg()));
     for &(r, f) in fits.iter().take(12) {
         let m = &f.model;
         println!(

@@ -18,9 +18,14 @@ fn mean(v: &[f64]) -> f64 {
 /// whole model's prediction of where each fibre is now.
 pub(crate) fn print(tw: &TwinFocalPlane, rep: &CampaignReport, compensation: &[[f64; 2]]) {
     let nominal = tessera_twin::BoardConfig::default().axes;
-    let parts = tessera_host::transport::twin::lock(&tw.plane).true_axis_params();
-    let play = tw.true_backlash_deg();
-    let fibres = tw.true_fibres();
+    let (truth, parts, play, fibres) = tw.with_oracle(|o| {
+        (
+            o.calibrations(),
+            o.axis_params(),
+            o.backlash_deg(),
+            o.fibre_xy_mm(),
+        )
+    });
     let mut centre = Vec::new();
     let mut arm = Vec::new();
     let mut backlash = [Vec::new(), Vec::new()];
@@ -29,7 +34,7 @@ pub(crate) fn print(tw: &TwinFocalPlane, rep: &CampaignReport, compensation: &[[
     for (r, o) in rep.robots.iter().enumerate() {
         let RobotOutcome::Fitted(f) = o else { continue };
         let RobotFit { model: m, .. } = f.as_ref();
-        let t = tw.truth.robots[r].calibration;
+        let t = truth[r];
         centre.push((m.centre_mm[0] - t.centre_mm.x_mm) * 1e3);
         centre.push((m.centre_mm[1] - t.centre_mm.y_mm) * 1e3);
         arm.push((m.alpha_arm_mm - t.alpha_arm_mm) * 1e3);
