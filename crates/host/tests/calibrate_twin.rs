@@ -2,8 +2,9 @@
 //! gear play, gear ratio, stops and geometry; the host knows the catalogue part only): the
 //! fitted parameters against the twin's truth, read through its oracle.
 //!
-//! `cargo test -p tessera-host --test calibrate_twin -- --nocapture` prints the per-parameter
-//! errors that BENCHMARKS.md ("Calibration") quotes.
+//! `cargo test -p tessera-host --release --test calibrate_twin -- --include-ignored
+//! --nocapture` prints the per-parameter errors and the loop's figures that BENCHMARKS.md
+//! ("Calibration") quotes for seed 1.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -11,11 +12,12 @@ use tessera_calibration::RobotFit;
 use tessera_geometry::Layout;
 use tessera_host::calibrate::{
     CampaignConfig, CampaignReport, CampaignRobots, QuietCampaign, RobotOutcome, run_campaign,
+    write_backlash_compensation,
 };
 use tessera_host::engine::EngineConfig;
 use tessera_host::fleet::FocalPlane;
 use tessera_host::fleet::commission::CommissionConfig;
-use tessera_host::reconfig::{FvcModel, TwinFvc};
+use tessera_host::reconfig::{FvcModel, Quiet, ReconfigConfig, TwinFvc, reconfigure, targets};
 use tessera_host::twin::{TwinConfig, TwinFocalPlane};
 use tessera_twin::World;
 
@@ -53,6 +55,17 @@ fn campaign(seed: u64) -> (TwinFocalPlane, FocalPlane, CampaignReport) {
     )
     .unwrap();
     (tw, fp, out)
+}
+
+fn fitted(out: &CampaignReport) -> Vec<(usize, &RobotFit)> {
+    out.robots
+        .iter()
+        .enumerate()
+        .filter_map(|(r, o)| match o {
+            RobotOutcome::Fitted(f) => Some((r, f.as_ref())),
+            _ => None,
+        })
+        .collect()
 }
 
 fn rms(v: &[f64]) -> f64 {
@@ -94,65 +107,89 @@ fn errors(tw: &TwinFocalPlane, fits: &[(usize, &RobotFit)]) -> Errors {
     e
 }
 
+/// The twin of `seed` commissioned with each robot's compensation written before the datum
+/// (as `tessera reconfigure --db` does).
+fn recommission(seed: u64, compensation: &[(usize, [f64; 2])]) -> (TwinFocalPlane, FocalPlane) {
+    let layout = Layout::preset("module").unwrap();
+    let tw = TwinFocalPlane::new(
+        &layout,
+        &TwinConfig {
+            seed,
+            world: World::Adversarial,
+            ..TwinConfig::default()
+        },
+    )
+    .unwrap();
+    let mut fp = tw.focal_plane(layout, EngineConfig::default());
+    let w = write_backlash_compensation(&mut fp, compensation);
+    assert!(w.values().all(Result::is_ok), "{w:?}");
+    let rep = fp.commission(&CommissionConfig::default());
+    assert_eq!(rep.ok_count(), 63, "{:?}", rep.failures());
+    (tw, fp)
+}
+
+/// The campaign on seed 1, then the loop on the same twin with the learned calibration: the
+/// figures BENCHMARKS.md ("Calibration") quotes for seed 1, bounded on both sides.
 #[test]
-fn a_campaign_on_the_adversarial_module_learns_every_robot() {
-    let (tw, _fp, out) = campaign(1);
-    let fits: Vec<(usize, &RobotFit)> = out
-        .robots
-        .iter()
-        .enumerate()
-        .filter_map(|(r, o)| match o {
-            RobotOutcome::Fitted(f) => Some((r, f.as_ref())),
-            _ => None,
-        })
-        .collect();
-    println!(
-        "campaign: {} poses, {} images ({} refused), {} of 63 fitted, failures {:?}",
-        out.steps.len(),
-        out.images,
-        out.failed_images.len(),
-        fits.len(),
-        out.failures()
-    );
-    let t = out.time;
-    println!(
-        "time: planning {:.1} s, upload {:.1} s, motion {:.1} s, FVC {:.1} s, processing {:.1} s, total {:.1} s",
-        t.planning_s,
-        t.upload_s,
-        t.motion_s,
-        t.fvc_s,
-        t.processing_s,
-        t.total_s()
-    );
+#[ignore = "slow: a 36-pose campaign and a reconfiguration on the twin module, ~3 min"]
+fn a_campaign_wins_back_the_adversarial_worlds_loss() {
+    let seed = 1;
+    let (tw, _fp, out) = campaign(seed);
+    let fits: Vec<(usize, &RobotFit)> = fitted(&out);
+    assert_eq!(fits.len(), 63, "{:?}", out.failures());
+    assert_eq!((out.steps.len(), out.images), (36, 36));
     let e = errors(&tw, &fits);
-    let fit_rms: Vec<f64> = fits.iter().map(|(_, f)| f.rms_um).collect();
     println!(
-        "fit error vs truth (RMS): centre {:.2} um, arms {:.2} um, backlash {:.3} deg, gear scale {:.0} ppm; fit residual {:.2} um RMS",
+        "fit error vs truth (RMS): centre {:.2} um, arms {:.2} um, play {:.3} deg (mean {:+.3}), gear scale {:.0} ppm",
         rms(&e.centre_um),
         rms(&e.arm_um),
         rms(&e.backlash_deg),
-        rms(&e.scale_ppm),
-        rms(&fit_rms)
+        e.backlash_deg.iter().sum::<f64>() / e.backlash_deg.len() as f64,
+        rms(&e.scale_ppm)
     );
-    let nominal = tessera_twin::BoardConfig::default().axes;
-    let (parts, play) = tw.with_oracle(|o| (o.axis_params(), o.backlash_deg()));
-    for &(r, f) in fits.iter().take(12) {
-        let m = &f.model;
-        println!(
-            "robot {r}: play a {:.3}+-{:.3} (true {:.3}) b {:.3}+-{:.3} (true {:.3}); scale a {:.6}+-{:.6} (true {:.6}) b {:.6}+-{:.6} (true {:.6})",
-            COMPENSATION_DEG[0] - m.positive_offset_deg[0],
-            f.sigma[8].unwrap_or(0.0),
-            play[r][0],
-            COMPENSATION_DEG[1] - m.positive_offset_deg[1],
-            f.sigma[9].unwrap_or(0.0),
-            play[r][1],
-            m.gear_scale[0],
-            f.sigma[6].unwrap_or(0.0),
-            nominal[0].gear.ratio / parts[r][0].gear.ratio,
-            m.gear_scale[1],
-            f.sigma[7].unwrap_or(0.0),
-            nominal[1].gear.ratio / parts[r][1].gear.ratio,
-        );
+    assert!((0.2..3.0).contains(&rms(&e.centre_um)), "centre");
+    assert!((0.2..3.0).contains(&rms(&e.arm_um)), "arms");
+    assert!((0.02..0.2).contains(&rms(&e.backlash_deg)), "play");
+    assert!((20.0..250.0).contains(&rms(&e.scale_ppm)), "gear scale");
+    drop(tw);
+    // The learned calibration, as the database would hand it back.
+    let cals: Vec<_> = fits
+        .iter()
+        .map(|(r, f)| (*r, tessera_calibration::to_calibration(f, COMPENSATION_DEG)))
+        .collect();
+    let play: Vec<(usize, [f64; 2])> = cals
+        .iter()
+        .map(|(r, c)| (*r, [c.value.alpha_backlash_deg, c.value.beta_backlash_deg]))
+        .collect();
+    let (tw, mut fp) = recommission(seed, &play);
+    let layout = fp.layout.clone();
+    let targets = targets::random_targets(&layout, seed);
+    for (r, c) in &cals {
+        fp.layout.robots[*r].calibration = c.geometry();
     }
-    assert_eq!(fits.len(), 63);
+    let cfg = ReconfigConfig {
+        gear_scale: cals
+            .iter()
+            .map(|(_, c)| [c.value.alpha_gear_scale, c.value.beta_gear_scale])
+            .collect(),
+        ..ReconfigConfig::default()
+    };
+    let mut fvc = TwinFvc {
+        plane: tw.plane.clone(),
+        camera: FvcModel::for_world(&layout, seed ^ 0xF0C5, World::Adversarial),
+    };
+    let rep = reconfigure(&mut fp, &mut fvc, &targets, &cfg, &mut Quiet).unwrap();
+    println!("{}", rep.text());
+    let truth = |k: usize| rep.iterations[k].truth.unwrap();
+    let (blind, c1, c2) = (truth(0), truth(1), truth(2));
+    assert!(
+        (2.0..10.0).contains(&blind.rms_um),
+        "blind {:.2} um",
+        blind.rms_um
+    );
+    assert!(c1.within >= 0.85 && c2.within >= 0.95, "{c1:?} {c2:?}");
+    assert!(
+        c2.rms_um > 0.5,
+        "a loop this exact measures nothing: {c2:?}"
+    );
 }
