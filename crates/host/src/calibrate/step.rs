@@ -7,7 +7,7 @@ use tessera_calibration::Observation;
 use tessera_geometry::{JointAngles, Point2};
 use tessera_metrology::pipeline::{MeasureRequest, RobotStatus as SpotStatus, measure};
 use tessera_planner::{
-    Plan, PlanRequest, RobotStatus as PlanStatus, VerifyConfig, WireGrid, plan, verify,
+    Plan, PlanRequest, RobotStatus as PlanStatus, VerifyConfig, Waypoint, WireGrid, plan, verify,
 };
 
 use super::{
@@ -20,6 +20,9 @@ use crate::reconfig::correct::last_directions;
 
 /// Times the verifier may take robots out and the step be planned again.
 const REPLANS: usize = 3;
+
+/// Rest before a step's final approach, s (a few of the wire grid's ticks).
+const APPROACH_DWELL_S: f64 = 0.05;
 
 /// A campaign under way.
 pub(super) struct Campaign<'a> {
@@ -94,9 +97,10 @@ impl<'a> Campaign<'a> {
             .collect()
     }
 
-    /// Plans the move of every robot still in to `pose`, on the wire grid, and verifies it
-    /// from where the robots stand; robots the verifier names are taken out and the step
-    /// planned again.
+    /// Plans the move of every robot still in to `pose` (to its pre-approach pose, then the
+    /// common final approach: [`super::pattern`]), on the wire grid, and verifies it from
+    /// where the robots stand; robots the verifier names are taken out and the step planned
+    /// again.
     fn verified_plan(
         &mut self,
         k: usize,
@@ -105,8 +109,9 @@ impl<'a> Campaign<'a> {
         let grid = WireGrid::default();
         for _ in 0..=REPLANS {
             let disabled = self.disabled();
+            let pre = self.cfg.pattern.pre_approach(k, pose);
             let targets: Vec<Option<JointAngles>> = (0..self.current.len())
-                .map(|r| (self.robots.calibrate[r] && !disabled[r]).then_some(pose))
+                .map(|r| (self.robots.calibrate[r] && !disabled[r]).then_some(pre))
                 .collect();
             let req = PlanRequest {
                 current: self.current.clone(),
@@ -115,7 +120,9 @@ impl<'a> Campaign<'a> {
             };
             let out = plan(&self.fp.layout, &req, &self.cfg.planner)
                 .map_err(|source| CampaignError::Plan { step: k, source })?;
-            let p = out.plan.quantize(&grid);
+            let mut p = out.plan;
+            self.append_approach(&mut p, &out.status, pose);
+            let p = p.quantize(&grid);
             let rep = verify(
                 &self.fp.layout,
                 &p,
@@ -126,16 +133,23 @@ impl<'a> Campaign<'a> {
             if rep.is_clean() {
                 return Ok((p, out.status));
             }
+            let moving = disabled.iter().filter(|d| !**d).count();
             let involved = rep.robots_involved();
+            if 4 * involved.len() > moving {
+                // Not a robot's trouble: the step itself is wrong.
+                return Err(CampaignError::Rejected {
+                    step: k,
+                    robots: involved.len(),
+                    first: format!("{:?}", rep.findings.first()),
+                });
+            }
             let mut took_out = false;
-            for r in involved {
-                if !disabled[r] {
-                    self.fail(
-                        r,
-                        "verify",
-                        format!("step {k}: the verifier rejected its move"),
-                    );
-                    took_out |= self.robots.calibrate[r];
+            for f in &rep.findings {
+                for r in f.robots() {
+                    if !disabled[r] && self.robots.calibrate[r] {
+                        self.fail(r, "verify", format!("step {k}: the verifier found {f:?}"));
+                        took_out = true;
+                    }
                 }
             }
             if !took_out {
@@ -144,6 +158,35 @@ impl<'a> Campaign<'a> {
         }
         // Nothing moves this step.
         Ok((Plan::hold(&self.current), Vec::new()))
+    }
+
+    /// Appends the final approach to `pose` after the plan's end to every robot that reached
+    /// its pre-approach pose: all of them at once, so their arms stay translated copies.
+    fn append_approach(&self, p: &mut Plan, status: &[PlanStatus], pose: JointAngles) {
+        // Every axis rests for `APPROACH_DWELL_S` first, so the approach's velocity step is
+        // from rest (the planner's own last segment may end at speed).
+        let start = p.duration_s() + APPROACH_DWELL_S;
+        let pat = &self.cfg.pattern;
+        let end = start + pat.approach_deg / pat.approach_speed_deg_s;
+        for tr in &mut p.trajectories {
+            if !matches!(status.get(tr.robot), Some(PlanStatus::Reached)) {
+                continue;
+            }
+            for (axis, to) in [
+                (&mut tr.alpha, pose.alpha_deg),
+                (&mut tr.beta, pose.beta_deg),
+            ] {
+                let from = axis.end_deg();
+                axis.waypoints.push(Waypoint {
+                    time_s: start,
+                    angle_deg: from,
+                });
+                axis.waypoints.push(Waypoint {
+                    time_s: end,
+                    angle_deg: to,
+                });
+            }
+        }
     }
 
     /// Uploads, starts and checks `p`; returns the robots that moved and the bus times.
@@ -206,9 +249,9 @@ impl<'a> Campaign<'a> {
             }
             if let Some(t) = p.trajectories.get(*r) {
                 let d = last_directions(t);
-                for a in 0..2 {
-                    if d[a] != 0.0 {
-                        self.positive[*r][a] = d[a] > 0.0;
+                for (pos, d) in self.positive[*r].iter_mut().zip(d) {
+                    if d != 0.0 {
+                        *pos = d > 0.0;
                     }
                 }
             }
