@@ -42,6 +42,15 @@ enum Who {
     Mcu { board: usize, pos: usize },
 }
 
+/// A delivered frame the MCUs get at the start of the next bus slice.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Deferred {
+    from: Vec<Who>,
+    start: u64,
+    frame: Frame,
+    eof_ns: u64,
+}
+
 /// A node ready to transmit its highest-priority frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Candidate {
@@ -69,6 +78,8 @@ pub struct Segment {
     /// arbitration skips boards with nothing to send; outside, every MCU is looked at.
     tx_notes_valid: bool,
     received: Vec<Received>,
+    deferred: Vec<Deferred>,
+    slice_end_ns: u64,
     syncs: Vec<(u64, usize)>,
     now_ns: u64,
 }
@@ -92,6 +103,8 @@ impl Segment {
             host_tx: VecDeque::new(),
             tx_notes_valid: false,
             received: Vec::new(),
+            deferred: Vec::new(),
+            slice_end_ns: 0,
             syncs: Vec::new(),
             now_ns: 0,
         }
@@ -294,6 +307,10 @@ impl Segment {
     /// control or data bits differ, the one sending a recessive bit under a dominant one sees
     /// a bit error ([`CanBus::data_collision`]).
     pub fn run_bus(&mut self, until_ns: u64) {
+        for d in std::mem::take(&mut self.deferred) {
+            self.hand_to_mcus(&d.from, d.start, &d.frame, d.eof_ns);
+        }
+        self.slice_end_ns = until_ns;
         loop {
             let free_at = self.bus.free_at_ns.max(self.now_ns);
             let Some((start, cands)) = self.candidates(free_at) else {
@@ -478,6 +495,10 @@ impl Segment {
     /// A frame sent by `group` from `start` ended without error at `eof_ns`: every other node
     /// on the bus received it (its REC counts the success); the host interface keeps it, the
     /// MCUs whose acceptance filter passes it hand it to their firmware.
+    ///
+    /// A frame whose end of frame falls after `slice_end_ns` (it started before the slice's
+    /// tick boundary) reaches the MCUs after their tick, at the start of the next slice: the
+    /// tick interrupt at the boundary comes first on their CPUs.
     fn deliver(&mut self, group: &[Candidate], start: u64, frame: &Frame, eof_ns: u64) {
         let bit = self.bus.bit_ns();
         let runs = self.bus.runs;
@@ -492,6 +513,26 @@ impl Segment {
                 });
             }
         }
+        let from: Vec<Who> = group.iter().map(|c| c.who).collect();
+        if eof_ns > self.slice_end_ns {
+            self.deferred.push(Deferred {
+                from,
+                start,
+                frame: *frame,
+                eof_ns,
+            });
+        } else {
+            self.hand_to_mcus(&from, start, frame, eof_ns);
+        }
+    }
+
+    /// Every MCU on the bus (not a sender) received `frame`: its REC counts the success, and
+    /// its acceptance filter decides whether the firmware gets it.
+    fn hand_to_mcus(&mut self, from: &[Who], start: u64, frame: &Frame, eof_ns: u64) {
+        let bit = self.bus.bit_ns();
+        let runs = self.bus.runs;
+        let n = runs.at(eof_ns, bit);
+        let sending = |w: Who| from.contains(&w);
         // The application's acceptance filter passes requests for its address; a bootloader
         // also takes the bulk image frames (and filters its requests itself).
         let addr = match Id::from_raw(frame.id()) {
