@@ -212,6 +212,7 @@ impl BusArgs {
             .collect();
         let transports = self.recorded(transports)?;
         let mut fp = FocalPlane::new(layout, transports, EngineConfig::default());
+        crate::interrupt::watch(&mut fp); // a signal during discovery or the datum stops it
         if discover && !twin.preassigned_ids {
             first_light(&twin, &mut fp)?;
         }

@@ -8,12 +8,14 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tessera_host::reconfig::field::FieldShape;
 use tessera_host::reconfig::{
-    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, SimFvc, TwinFvc, reconfigure, targets,
+    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, ReconfigError, SimFvc, TwinFvc,
+    reconfigure, targets,
 };
 use tessera_metrology::turbulence::{Turbulence, TurbulenceKind};
 
 use crate::args;
 use crate::host_bus::{BusArgs, Simulated};
+use crate::interrupt;
 
 /// Options of `tessera reconfigure`.
 #[derive(Debug, Args)]
@@ -58,9 +60,22 @@ pub(crate) struct ReconfigureArgs {
     #[arg(long)]
     pub(crate) turbulence_independent: bool,
     /// Simulation: electrons per second from one back-lit fibre (sets the centroid noise:
-    /// 100,000 gives ~1.1 um per axis, 10,000 DESI's ~3 um); fiducials get 4x.
-    #[arg(long, default_value_t = tessera_host::reconfig::LOOP_FIBRE_FLUX_E_PER_S, value_parser = args::positive_f64)]
-    pub(crate) fibre_flux: f64,
+    /// 100,000 gives ~1.1 um per axis, 10,000 DESI's ~3 um); fiducials get 4x. Default: the
+    /// world's, 10,000 (adversarial: the flux DESI's measured ~3 um centroiding implies) or
+    /// 100,000 (ideal, the camera of the earlier figures).
+    #[arg(long, value_parser = args::positive_f64)]
+    pub(crate) fibre_flux: Option<f64>,
+    /// Adversarial world: let these parts of the true camera behave as the metrology's model
+    /// says, comma-separated: distortion, drift, spot, fiducials, defects, turbulence (the
+    /// last: the prior's Gaussian spectrum instead of von Karman). For attributing the loss.
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) camera_without: Vec<tessera_twin::camera::CameraSource>,
+    /// Adversarial world: outer scale of the von Karman dome turbulence, mm.
+    #[arg(long, default_value_t = 300.0, value_parser = args::positive_f64)]
+    pub(crate) turbulence_outer_mm: f64,
+    /// Adversarial world: inner scale of the von Karman dome turbulence, mm.
+    #[arg(long, default_value_t = 30.0, value_parser = args::positive_f64)]
+    pub(crate) turbulence_inner_mm: f64,
     /// Do not fit the turbulence (the estimator then only combines the images).
     #[arg(long)]
     pub(crate) no_turbulence_fit: bool,
@@ -92,6 +107,31 @@ pub(crate) struct ReconfigureArgs {
     pub(crate) out: PathBuf,
 }
 
+/// The adversarial world's true-camera options (refused in the ideal world, whose camera is
+/// the model itself).
+fn true_camera_options(a: &ReconfigureArgs, camera: &mut FvcModel) -> Result<()> {
+    let fwhm = camera.camera.psf.fwhm_px;
+    let Some(truth) = camera.truth.as_mut() else {
+        if !a.camera_without.is_empty() {
+            bail!(
+                "--camera-without applies to the adversarial world's true camera; the ideal \
+                 world's camera is the metrology's model already"
+            );
+        }
+        return Ok(());
+    };
+    if let Some(vk) = truth.turbulence.as_mut() {
+        vk.rms_um = a.turbulence_um;
+        vk.outer_scale_mm = a.turbulence_outer_mm;
+        vk.inner_scale_mm = a.turbulence_inner_mm;
+    }
+    for s in &a.camera_without {
+        *truth = truth.without(*s, fwhm);
+    }
+    truth.validate()?;
+    Ok(())
+}
+
 struct Bars {
     bar: ProgressBar,
     start: Instant,
@@ -112,6 +152,15 @@ impl LoopProgress for Bars {
     }
 }
 
+/// The error of a loop that ended early: if a signal asked for the stop, the robots are
+/// stopped and the error says so (and carries the signal's exit status).
+fn stopped(fp: &mut tessera_host::fleet::FocalPlane, e: ReconfigError) -> anyhow::Error {
+    match interrupt::stop_if_requested(fp) {
+        Err(i) => anyhow::Error::new(i).context(e.to_string()),
+        Ok(()) => e.into(),
+    }
+}
+
 /// Runs `tessera reconfigure`.
 pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if a.bus.bus != "sim" && a.bus.bus != "twin" {
@@ -122,7 +171,11 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
+    // A signal stops every robot between the loop's moves (`crate::interrupt`).
+    let section = interrupt::stoppable("reconfigure");
     let (simulated, mut fp) = a.bus.open(true)?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
     let targets = match &a.targets {
         Some(p) => {
             let text =
@@ -132,7 +185,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
         None => targets::random_targets(&fp.layout, a.target_seed),
     };
-    let mut camera = FvcModel::covering_layout(&fp.layout, a.bus.seed ^ 0xF0C5);
+    let mut camera = FvcModel::for_world(&fp.layout, a.bus.seed ^ 0xF0C5, a.bus.world);
     camera.turbulence = Turbulence {
         rms_um: a.turbulence_um,
         correlation_mm: a.turbulence_corr_mm,
@@ -144,8 +197,11 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         ..Turbulence::default()
     };
     camera.turbulence.validate()?;
-    camera.camera.exposure.fibre_flux_e_per_s = a.fibre_flux;
-    camera.camera.exposure.fiducial_flux_e_per_s = 4.0 * a.fibre_flux;
+    camera.set_fibre_flux(
+        a.fibre_flux
+            .unwrap_or_else(|| tessera_host::reconfig::default_fibre_flux(a.bus.world)),
+    );
+    true_camera_options(&a, &mut camera)?;
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn tessera_host::reconfig::FiberViewCamera = match &simulated {
@@ -164,6 +220,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     };
     if a.datum && matches!(simulated, Simulated::Sim(_)) {
         let d = fp.datum(tessera_protocol::Axes::Both, Duration::from_secs(60));
+        interrupt::stop_if_requested(&mut fp)?;
         let bad = d.values().filter(|r| r.is_err()).count();
         println!("datum: {} robots, {bad} did not answer", d.len());
     }
@@ -218,7 +275,8 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if let Some(seed) = a.previous_seed {
         progress.bar.set_message("previous field: blind move");
         let previous = targets::random_targets(&fp.layout, seed);
-        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)?;
+        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)
+            .map_err(|e| stopped(&mut fp, e))?;
         println!(
             "previous field (untimed): {} robots moved to random targets of seed {seed} in {:.2} s of motion, {} left out",
             prev.moved,
@@ -226,8 +284,12 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             prev.failures.len()
         );
     }
-    let report = reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress)?;
+    let report =
+        reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress).map_err(|e| stopped(&mut fp, e));
     progress.bar.finish_and_clear();
+    let report = report?;
+    interrupt::stop_if_requested(&mut fp)?;
+    drop(section);
     let text = report.text();
     print!("{text}");
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
