@@ -305,7 +305,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         (moves || (commission && a.bus.bus == "twin")).then(|| interrupt::stoppable("fleet"));
     // `discover` is first light itself: the twin's nodes are left unassigned for it.
     let first_light = !matches!(a.cmd, FleetCmd::Discover { .. });
-    let (_sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
+    let (sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
     let section = section.filter(|_| moves);
@@ -448,6 +448,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         }
     };
     drop(section);
+    sim.print_twin_report();
     if failed > 0 {
         bail!("{failed} robot(s) failed (listed above); the others completed");
     }

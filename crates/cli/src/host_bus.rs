@@ -128,6 +128,49 @@ pub(crate) enum Simulated {
     Twin(TwinFocalPlane),
 }
 
+impl Simulated {
+    /// On the twin, what its buses and CPUs counted (twin-side: a host reads none of it from
+    /// the nodes; its own interface's counters are the "host" figures).
+    pub(crate) fn print_twin_report(&self) {
+        let Self::Twin(twin) = self else {
+            return;
+        };
+        let p = tessera_host::transport::twin::lock(&twin.plane);
+        let mut bus = tessera_twin::BusStats::default();
+        let mut cpu = tessera_twin::CpuStats::default();
+        let mut host_max = (0u16, 0u16);
+        for s in &p.segments {
+            bus.accumulate(&s.stats());
+            cpu.accumulate(&s.cpu_stats());
+            host_max = (
+                host_max.0.max(s.host_errors.max_tec),
+                host_max.1.max(s.host_errors.max_rec),
+            );
+        }
+        let mcus = p.robot_count().max(1) as f64;
+        let elapsed = (bus.elapsed_ns as f64).max(1.0);
+        println!(
+            "twin buses ({} segment(s), totals; load is the mean over the segments):",
+            p.segments.len()
+        );
+        let mut mean = bus;
+        mean.busy_ns /= p.segments.len().max(1) as u64;
+        println!("{mean}");
+        println!(
+            "host interfaces max TEC {}, max REC {}",
+            host_max.0, host_max.1
+        );
+        println!(
+            "twin CPUs       mean load {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
+            100.0 * cpu.busy_ns as f64 / (elapsed * mcus),
+            100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
+            cpu.late_ticks,
+            cpu.max_tick_latency_ns as f64 * 1e-3,
+            cpu.lost_ticks
+        );
+    }
+}
+
 impl BusArgs {
     /// The simulation configuration these options describe.
     pub(crate) fn sim_config(&self) -> SimConfig {

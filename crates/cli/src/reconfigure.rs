@@ -316,6 +316,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
     }
     std::fs::write(a.out.join("residuals.csv"), csv)?;
+    simulated.print_twin_report();
     println!(
         "wrote {}/report.txt, quiver-{{0,{last}}}.svg, histogram-{{0,{last}}}.svg, residuals.csv ({:.1} s wall)",
         a.out.display(),

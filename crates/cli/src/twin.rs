@@ -406,6 +406,23 @@ fn bus(a: BusArgs) -> Result<()> {
     }
     println!("polled {asked} status requests, {answered} frames received by the host");
     println!("{}", b.seg.stats());
+    let cpu = b.seg.cpu_stats();
+    let elapsed = (b.seg.now_ns() as f64).max(1.0);
+    println!(
+        "host interface  TEC {} REC {} ({:?}), max TEC {}",
+        b.seg.host_errors.tec,
+        b.seg.host_errors.rec,
+        b.seg.host_errors.state,
+        b.seg.host_errors.max_tec
+    );
+    println!(
+        "CPUs            mean load {:.2} %, busiest {:.2} %; {} late ticks (max {:.1} us), {} lost",
+        100.0 * cpu.busy_ns as f64 / (elapsed * 21.0),
+        100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
+        cpu.late_ticks,
+        cpu.max_tick_latency_ns as f64 * 1e-3,
+        cpu.lost_ticks
+    );
     Ok(())
 }
 

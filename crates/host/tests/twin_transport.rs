@@ -10,11 +10,19 @@ use tessera_host::engine::{EngineConfig, SegmentEngine};
 use tessera_host::transport::twin::TwinTransport;
 use tessera_protocol::{Address, NodeId, Reply, Request};
 
+/// Nodes booted with their ids (these tests are about the engine, not discovery:
+/// `first_light.rs` is).
+fn preassigned() -> tessera_twin::BoardConfig {
+    tessera_twin::BoardConfig {
+        preassign_ids: true,
+        ..tessera_twin::BoardConfig::default()
+    }
+}
+
 #[test]
 fn a_twin_module_answers_a_status_broadcast() {
     let layout = Layout::module(InstrumentConfig::tessera()).unwrap();
-    let mut plane =
-        tessera_twin::FocalPlane::new(layout, &tessera_twin::BoardConfig::default(), 3).unwrap();
+    let mut plane = tessera_twin::FocalPlane::new(layout, &preassigned(), 3).unwrap();
     plane.boot().unwrap();
     let shared = Arc::new(Mutex::new(plane));
     let t = TwinTransport::all(&shared).remove(0);
@@ -38,9 +46,7 @@ fn a_twin_module_answers_a_status_broadcast() {
 #[ignore = "slow: 37 s of virtual time on the twin"]
 fn twin_robots_take_a_datum() {
     let layout = Layout::module(InstrumentConfig::tessera()).unwrap();
-    let mut plane =
-        tessera_twin::FocalPlane::new(layout.clone(), &tessera_twin::BoardConfig::default(), 3)
-            .unwrap();
+    let mut plane = tessera_twin::FocalPlane::new(layout.clone(), &preassigned(), 3).unwrap();
     plane.boot().unwrap();
     let shared = Arc::new(Mutex::new(plane));
     let transports: Vec<Box<dyn tessera_host::Transport>> = TwinTransport::all(&shared)
