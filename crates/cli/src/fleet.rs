@@ -466,6 +466,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         }
     };
     drop(section);
+    sim.print_twin_report();
     if failed > 0 {
         bail!("{failed} robot(s) failed (listed above); the others completed");
     }
