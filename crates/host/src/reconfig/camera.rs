@@ -239,4 +239,38 @@ mod tests {
             "peak {peak} ADU against saturation {sat}"
         );
     }
+
+    #[test]
+    fn the_ideal_world_renders_through_the_model_and_the_adversarial_through_the_truth() {
+        let layout = tessera_geometry::Layout::preset("module").unwrap_or_else(|e| panic!("{e}"));
+        let fibres: Vec<[f64; 2]> = layout
+            .robots
+            .iter()
+            .map(|r| [r.calibration.centre_mm.x_mm, r.calibration.centre_mm.y_mm])
+            .collect();
+        let fid = fiducials_of(&layout);
+        let image = |m: &FvcModel| {
+            m.expose_positions(&fibres, &fid, 3)
+                .unwrap_or_else(|e| panic!("{e}"))
+        };
+        let today = FvcModel::covering_layout(&layout, 5);
+        let ideal = FvcModel::for_world(&layout, 5, World::Ideal);
+        assert!(ideal.truth.is_none());
+        assert_eq!(
+            image(&today),
+            image(&ideal),
+            "the ideal world's camera is today's"
+        );
+        let adversarial = FvcModel::for_world(&layout, 5, World::Adversarial);
+        assert_eq!(
+            adversarial.camera.exposure.fibre_flux_e_per_s,
+            DESI_FIBRE_FLUX_E_PER_S
+        );
+        let mut same_flux = today.clone();
+        same_flux.set_fibre_flux(DESI_FIBRE_FLUX_E_PER_S);
+        assert_ne!(image(&adversarial).data(), image(&same_flux).data());
+        // the model the host measures with is the same in both worlds
+        assert_eq!(adversarial.camera.optics, same_flux.camera.optics);
+        assert_eq!(adversarial.camera.psf, same_flux.camera.psf);
+    }
 }
