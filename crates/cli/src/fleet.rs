@@ -1,19 +1,19 @@
 //! `tessera fleet ...`: fleet commands on every segment at once.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use tessera_geometry::JointAngles;
 use tessera_host::engine::CommandError;
-use tessera_host::fleet::discovery::{discover_segment, hex, read_uid_map};
 use tessera_host::fleet::motion::{MotionReport, PlayRefused};
 use tessera_host::fleet::{FocalPlane, PerRobot};
-use tessera_planner::PlanFile;
-use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode, NodeId};
+use tessera_protocol::{Axes, AxisSel, ConfigKey, LowPowerMode};
 
 use crate::host_bus::BusArgs;
+use crate::interrupt;
+use crate::{args, discovery};
 
 /// `tessera fleet` options.
 #[derive(Debug, Args)]
@@ -52,12 +52,15 @@ pub(crate) enum FleetCmd {
     },
     /// Move one robot to joint angles (no plan: only for a robot whose neighbours are clear);
     /// fails if it collides, ends braked or ends off the target.
+    #[command(allow_negative_numbers = true)]
     Goto {
         /// Robot index in the layout.
         robot: usize,
         /// Alpha joint angle, deg.
+        #[arg(value_parser = args::finite_f64)]
         alpha_deg: f64,
         /// Beta joint angle, deg.
+        #[arg(value_parser = args::finite_f64)]
         beta_deg: f64,
     },
     /// Play a plan (JSON from `tessera plan --out`): refused unless it was made for this
@@ -67,7 +70,7 @@ pub(crate) enum FleetCmd {
         /// The plan file.
         plan: std::path::PathBuf,
         /// Trajectory slot to store it in (0-49).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, value_parser = args::slot)]
         slot: u8,
     },
     /// Emergency stop: broadcast stop on every segment.
@@ -81,10 +84,13 @@ pub(crate) enum FleetCmd {
     },
     /// Currents, supply and temperatures of every robot.
     Telemetry,
-    /// Write one configuration value on every robot.
+    /// Write one configuration value on every robot (checked against the key's range, as the
+    /// firmware checks it, before anything is sent).
+    #[command(allow_negative_numbers = true)]
     Config {
         /// Key, e.g. MaxSpeed (see `tessera protocol commands` and the protocol docs).
-        key: String,
+        #[arg(value_parser = args::config_key)]
+        key: ConfigKey,
         /// Axis: alpha, beta or node.
         #[arg(value_enum)]
         axis: AxisArg,
@@ -122,6 +128,35 @@ pub(crate) enum AxisArg {
     Beta,
     /// Node-wide value.
     Node,
+}
+
+impl AxisArg {
+    /// The protocol's selector.
+    fn sel(self) -> AxisSel {
+        match self {
+            Self::Alpha => AxisSel::Alpha,
+            Self::Beta => AxisSel::Beta,
+            Self::Node => AxisSel::Node,
+        }
+    }
+}
+
+/// Refuses a configuration write the robots would refuse (a per-axis key for the node or the
+/// reverse, a value outside the key's range), before the buses open.
+fn check_config(key: ConfigKey, axis: AxisArg, value: i32) -> Result<()> {
+    if key.per_axis() == matches!(axis, AxisArg::Node) {
+        bail!(
+            "{} is {} value",
+            key.name(),
+            if key.per_axis() {
+                "a per-axis (alpha or beta)"
+            } else {
+                "a node-wide (node)"
+            }
+        );
+    }
+    key.validate(value).map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
 }
 
 /// Enter or leave.
@@ -201,11 +236,13 @@ fn report_motion(fp: &FocalPlane, what: &str, rep: &MotionReport) -> usize {
 
 /// The end of a datum: every robot's collision reports and status bits (no pose is
 /// commanded: the datum finds it).
-fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> usize {
+fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> Result<usize> {
+    interrupt::stop_if_requested(fp)?;
     let asked: BTreeMap<usize, Option<JointAngles>> =
         (0..fp.layout.robots.len()).map(|r| (r, None)).collect();
     let rep = fp.finish_motion(&asked, earlier, Duration::from_secs(30));
-    report_motion(fp, "datum", &rep)
+    interrupt::stop_if_requested(fp)?;
+    Ok(report_motion(fp, "datum", &rep))
 }
 
 fn target_of(fp: &FocalPlane, robot: usize) -> tessera_host::engine::Target {
@@ -279,20 +316,39 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
     // On the twin the robots boot without a datum: commission them (backlash compensation,
     // sequenced datum) unless this command is the datum itself or a first-boot discovery.
     let commission = !matches!(a.cmd, FleetCmd::Datum { .. } | FleetCmd::Discover { .. });
-    if let FleetCmd::Goto {
-        robot,
-        alpha_deg,
-        beta_deg,
-    } = a.cmd
-    {
-        // Before the buses open (on the twin that commissions every robot first).
-        check_target(
-            &a.bus.layout.build()?,
+    // Before the buses open (on the twin that commissions every robot first).
+    match &a.cmd {
+        FleetCmd::Goto {
             robot,
-            JointAngles::new(alpha_deg, beta_deg),
-        )?;
+            alpha_deg,
+            beta_deg,
+        } => check_target(
+            &a.bus.layout.build()?,
+            *robot,
+            JointAngles::new(*alpha_deg, *beta_deg),
+        )?,
+        FleetCmd::Config {
+            key, axis, value, ..
+        } => check_config(*key, *axis, *value)?,
+        _ => {}
     }
-    let (_sim, mut fp) = a.bus.open(commission)?;
+    // A signal while robots move (this command's motion, or the twin's commissioning datum)
+    // stops every robot and ends the command (`crate::interrupt`).
+    let moves = matches!(
+        a.cmd,
+        FleetCmd::Datum { .. } | FleetCmd::Goto { .. } | FleetCmd::Play { .. }
+    );
+    let section =
+        (moves || (commission && a.bus.bus == "twin")).then(|| interrupt::stoppable("fleet"));
+    // `discover` is first light itself: the twin's nodes are left unassigned for it.
+    let first_light = !matches!(a.cmd, FleetCmd::Discover { .. });
+    let (sim, mut fp) = a.bus.open_prepared(first_light, commission)?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
+    if a.bus.first_boot && first_light {
+        discovery::first_boot(&sim, &mut fp)?;
+    }
+    let section = section.filter(|_| moves);
     let failed = match a.cmd {
         FleetCmd::Status { all } => {
             let st = fp.status();
@@ -318,7 +374,9 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             }
             summarize(&fp, "status", &st)
         }
-        FleetCmd::Discover { uid_map, write_map } => discover(&mut fp, uid_map, write_map)?,
+        FleetCmd::Discover { uid_map, write_map } => {
+            discovery::discover(&mut fp, uid_map, write_map)?
+        }
         FleetCmd::Datum {
             axes: AxesArg::Both,
         } => {
@@ -348,7 +406,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
                     (*r, res)
                 })
                 .collect();
-            datum_outcome(&mut fp, &earlier)
+            datum_outcome(&mut fp, &earlier)?
         }
         FleetCmd::Datum { axes } => {
             let axes = match axes {
@@ -357,7 +415,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             };
             fp.take_reports();
             let r = fp.datum(axes, Duration::from_secs(30));
-            datum_outcome(&mut fp, &r)
+            datum_outcome(&mut fp, &r)?
         }
         FleetCmd::Goto {
             robot,
@@ -366,6 +424,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
         } => {
             let target = JointAngles::new(alpha_deg, beta_deg);
             let rep = fp.goto_and_check(&[(robot, target)], Duration::from_secs(10));
+            interrupt::stop_if_requested(&mut fp)?;
             report_motion(&fp, "goto", &rep)
         }
         FleetCmd::Play { plan, slot } => play(&mut fp, &plan, slot)?,
@@ -398,31 +457,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             value,
             save,
         } => {
-            let Some(k) = ConfigKey::ALL
-                .iter()
-                .find(|k| k.name().eq_ignore_ascii_case(&key))
-                .copied()
-            else {
-                let names: Vec<&str> = ConfigKey::ALL.iter().map(|k| k.name()).collect();
-                bail!("unknown config key `{key}`; keys: {}", names.join(", "));
-            };
-            let axis = match axis {
-                AxisArg::Alpha => AxisSel::Alpha,
-                AxisArg::Beta => AxisSel::Beta,
-                AxisArg::Node => AxisSel::Node,
-            };
-            if k.per_axis() == (axis == AxisSel::Node) {
-                bail!(
-                    "{} is {} value",
-                    k.name(),
-                    if k.per_axis() {
-                        "a per-axis (alpha/beta)"
-                    } else {
-                        "a node-wide (node)"
-                    }
-                );
-            }
-            let r = fp.configure(k, axis, value, save);
+            let r = fp.configure(key, axis.sel(), value, save);
             summarize(&fp, "config", &r)
         }
         FleetCmd::LowPower { what } => {
@@ -430,66 +465,19 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             summarize(&fp, "low-power", &r)
         }
     };
+    drop(section);
+    sim.print_twin_report();
     if failed > 0 {
         bail!("{failed} robot(s) failed (listed above); the others completed");
     }
     Ok(())
 }
 
-fn discover(
-    fp: &mut FocalPlane,
-    uid_map: Option<String>,
-    write_map: Option<String>,
-) -> Result<usize> {
-    let maps = match &uid_map {
-        Some(p) => {
-            read_uid_map(&std::fs::read_to_string(p).with_context(|| format!("reading {p}"))?)
-                .map_err(|e| anyhow::anyhow!("{p}: {e}"))?
-        }
-        None => BTreeMap::new(),
-    };
-    let reports = fp.fleet.each(|e| {
-        let map: HashMap<[u8; 12], NodeId> = maps.get(&e.segment).cloned().unwrap_or_default();
-        discover_segment(e, &map, &BTreeSet::new(), Duration::from_millis(2))
-    });
-    let mut out = String::from("uid,segment,module,board,positioner\n");
-    let mut problems = 0;
-    for (seg, r) in reports.into_iter().enumerate() {
-        let r = r?;
-        println!(
-            "segment {seg}: {} nodes assigned ({} from the map), {} probes, {:.2} s of bus time",
-            r.assigned.len(),
-            r.assigned.iter().filter(|d| d.from_map).count(),
-            r.probes,
-            r.elapsed_s
-        );
-        for p in &r.problems {
-            println!("  problem: {p}");
-        }
-        problems += r.problems.len();
-        for d in &r.assigned {
-            out.push_str(&format!(
-                "{},{seg},{},{},{}\n",
-                hex(&d.uid),
-                d.node.module(),
-                d.node.board(),
-                d.node.positioner()
-            ));
-        }
-    }
-    if let Some(p) = write_map {
-        std::fs::write(&p, out).with_context(|| format!("writing {p}"))?;
-        println!("wrote {p}");
-    }
-    Ok(problems)
-}
-
 fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let file =
-        PlanFile::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let (rep, upload_s) = match fp.play(&file, slot) {
+    let file = crate::plan::read_plan_file(path)?;
+    let played = fp.play(&file, slot);
+    interrupt::stop_if_requested(fp)?;
+    let (rep, upload_s) = match played {
         Ok(x) => x,
         Err(PlayRefused::Rejected(v)) => {
             for f in v.findings.iter().take(20) {

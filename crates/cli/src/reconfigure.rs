@@ -8,12 +8,14 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tessera_host::reconfig::field::FieldShape;
 use tessera_host::reconfig::{
-    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, SimFvc, TwinFvc, reconfigure, targets,
+    EstimatorConfig, FvcModel, LoopProgress, ReconfigConfig, ReconfigError, SimFvc, TwinFvc,
+    reconfigure, targets,
 };
 use tessera_metrology::turbulence::{Turbulence, TurbulenceKind};
 
 use crate::args;
 use crate::host_bus::{BusArgs, Simulated};
+use crate::interrupt;
 
 /// Options of `tessera reconfigure`.
 #[derive(Debug, Args)]
@@ -100,6 +102,13 @@ pub(crate) struct ReconfigureArgs {
     /// instead of from the commissioning datum pose (the night's first field, the default).
     #[arg(long)]
     pub(crate) previous_seed: Option<u64>,
+    /// Robot database (docs/calibration.md): the current calibration of every robot for the
+    /// kinematics and the planner, each robot's fitted backlash written to its firmware before
+    /// the datum, its gear scale on the blind move; disabled and offline robots are fixed
+    /// obstacles, never commanded. Without it, the nominal calibration and the catalogue
+    /// backlash.
+    #[arg(long, value_name = "PATH")]
+    pub(crate) db: Option<PathBuf>,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -150,6 +159,15 @@ impl LoopProgress for Bars {
     }
 }
 
+/// The error of a loop that ended early: if a signal asked for the stop, the robots are
+/// stopped and the error says so (and carries the signal's exit status).
+fn stopped(fp: &mut tessera_host::fleet::FocalPlane, e: ReconfigError) -> anyhow::Error {
+    match interrupt::stop_if_requested(fp) {
+        Err(i) => anyhow::Error::new(i).context(e.to_string()),
+        Ok(()) => e.into(),
+    }
+}
+
 /// Runs `tessera reconfigure`.
 pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if a.bus.bus != "sim" && a.bus.bus != "twin" {
@@ -160,8 +178,18 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
-    let (simulated, mut fp) = a.bus.open(true)?;
-    let targets = match &a.targets {
+    // A signal stops every robot between the loop's moves (`crate::interrupt`).
+    let section = interrupt::stoppable("reconfigure");
+    let (simulated, mut fp) = a.bus.open(a.db.is_none())?;
+    interrupt::watch(&mut fp);
+    interrupt::stop_if_requested(&mut fp)?;
+    if a.bus.first_boot {
+        // Nodes without ids nor datum: assign them and datum them, then the loop proceeds.
+        crate::discovery::first_boot(&simulated, &mut fp)?;
+        crate::discovery::first_boot_datum(&simulated, &mut fp);
+        interrupt::stop_if_requested(&mut fp)?;
+    }
+    let mut targets = match &a.targets {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -187,6 +215,18 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             .unwrap_or_else(|| tessera_host::reconfig::default_fibre_flux(a.bus.world)),
     );
     true_camera_options(&a, &mut camera)?;
+    // After the targets and the camera (both from the nominal model, so a run with and without
+    // the database aims at the same points through the same camera).
+    let from_db = match &a.db {
+        Some(p) => Some(crate::calibrate::use_database(
+            p,
+            &a.bus,
+            &simulated,
+            &mut fp,
+            &mut targets,
+        )?),
+        None => None,
+    };
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn tessera_host::reconfig::FiberViewCamera = match &simulated {
@@ -205,6 +245,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     };
     if a.datum && matches!(simulated, Simulated::Sim(_)) {
         let d = fp.datum(tessera_protocol::Axes::Both, Duration::from_secs(60));
+        interrupt::stop_if_requested(&mut fp)?;
         let bad = d.values().filter(|r| r.is_err()).count();
         println!("datum: {} robots, {bad} did not answer", d.len());
     }
@@ -233,6 +274,10 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             move_sigma_um: a.move_sigma_um,
             ..EstimatorConfig::default()
         },
+        fixed: from_db.as_ref().map_or_else(Vec::new, |d| d.fixed.clone()),
+        gear_scale: from_db
+            .as_ref()
+            .map_or_else(Vec::new, |d| d.gear_scale.clone()),
         ..ReconfigConfig::default()
     };
     let bar = ProgressBar::new_spinner();
@@ -259,7 +304,8 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if let Some(seed) = a.previous_seed {
         progress.bar.set_message("previous field: blind move");
         let previous = targets::random_targets(&fp.layout, seed);
-        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)?;
+        let prev = tessera_host::reconfig::blind_move(&mut fp, &previous, &cfg)
+            .map_err(|e| stopped(&mut fp, e))?;
         println!(
             "previous field (untimed): {} robots moved to random targets of seed {seed} in {:.2} s of motion, {} left out",
             prev.moved,
@@ -267,8 +313,12 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             prev.failures.len()
         );
     }
-    let report = reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress)?;
+    let report =
+        reconfigure(&mut fp, fvc, &targets, &cfg, &mut progress).map_err(|e| stopped(&mut fp, e));
     progress.bar.finish_and_clear();
+    let report = report?;
+    interrupt::stop_if_requested(&mut fp)?;
+    drop(section);
     let text = report.text();
     print!("{text}");
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -295,6 +345,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
     }
     std::fs::write(a.out.join("residuals.csv"), csv)?;
+    simulated.print_twin_report();
     println!(
         "wrote {}/report.txt, quiver-{{0,{last}}}.svg, histogram-{{0,{last}}}.svg, residuals.csv ({:.1} s wall)",
         a.out.display(),
