@@ -2,8 +2,9 @@
 //! exactly as a newcomer runs it, over the seeds BENCHMARKS.md quotes ("Closed loop on the
 //! twin", seeds 1-10: 614 of 617 targeted robots within 5 um, 99.51 %, final RMS 1.34-3.19 um).
 //!
-//! The default world, `adversarial` (every robot its own part, docs/twin.md), is guarded too, at
-//! the figure BENCHMARKS.md quotes for it ("Two worlds", seeds 1-5: 276 of 306, 90.20 %).
+//! The default world, `adversarial` (every robot its own part, the true camera at 10,000 e-/s per
+//! fibre; docs/twin.md), is guarded too, at the figure BENCHMARKS.md quotes for it ("Two
+//! worlds", seeds 1-5: 193 of 306, 63.07 %).
 //!
 //! The test runs the built binary so that every default (camera, turbulence, fibre flux,
 //! estimator, commissioning) is the one the command uses; a library-level copy of those
@@ -90,7 +91,7 @@ fn module_twin_reconfiguration_matches_benchmarks() {
 }
 
 /// Seeds 1-5 in the default (adversarial) world, as BENCHMARKS.md's "Two worlds": pooled within
-/// one point of 90.20 % (276 of 306), each seed's final RMS within 1.2-5 um (quoted 1.67-3.91).
+/// one point of 63.07 % (193 of 306), each seed's final RMS within 3.5-7 um (quoted 4.47-5.83).
 #[test]
 fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
     let dir = std::env::temp_dir().join(format!("tessera-headline-adv-{}", std::process::id()));
@@ -98,8 +99,8 @@ fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
     for seed in 1..=5 {
         let f = reconfigure("adversarial", seed, &dir.join(seed.to_string()));
         assert!(
-            (1.2..=5.0).contains(&f.rms_um),
-            "seed {seed}: final RMS {} um outside 1.2-5.0 um",
+            (3.5..=7.0).contains(&f.rms_um),
+            "seed {seed}: final RMS {} um outside 3.5-7.0 um",
             f.rms_um
         );
         within += f.within_pct / 100.0 * f64::from(f.measured);
@@ -110,7 +111,7 @@ fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
     println!("pooled (adversarial): {pct:.2} % of {measured} within 5 um");
     assert_eq!(measured, 306, "targeted robots over seeds 1-5");
     assert!(
-        (pct - 90.20).abs() <= 1.0,
-        "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 90.20 % for the adversarial world"
+        (pct - 63.07).abs() <= 1.0,
+        "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 63.07 % for the adversarial world"
     );
 }
