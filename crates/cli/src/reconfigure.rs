@@ -70,6 +70,10 @@ pub(crate) struct ReconfigureArgs {
     /// last: the prior's Gaussian spectrum instead of von Karman). For attributing the loss.
     #[arg(long, value_delimiter = ',')]
     pub(crate) camera_without: Vec<tessera_twin::camera::CameraSource>,
+    /// Adversarial world: RMS per axis of each fiducial's true position about its catalogue
+    /// position, um.
+    #[arg(long, default_value_t = 3.0, value_parser = args::non_negative_f64)]
+    pub(crate) fiducial_error_um: f64,
     /// Adversarial world: outer scale of the von Karman dome turbulence, mm.
     #[arg(long, default_value_t = 300.0, value_parser = args::positive_f64)]
     pub(crate) turbulence_outer_mm: f64,
@@ -132,6 +136,7 @@ fn true_camera_options(a: &ReconfigureArgs, camera: &mut FvcModel) -> Result<()>
         vk.outer_scale_mm = a.turbulence_outer_mm;
         vk.inner_scale_mm = a.turbulence_inner_mm;
     }
+    truth.fiducial_error_um = a.fiducial_error_um;
     for s in &a.camera_without {
         *truth = truth.without(*s, fwhm);
     }
