@@ -4,7 +4,7 @@
 //!
 //! The default world, `adversarial` (every robot its own part, the true camera at 10,000 e-/s per
 //! fibre; docs/twin.md), is guarded too, at the figure BENCHMARKS.md quotes for it ("Two
-//! worlds", seeds 1-5: 193 of 306, 63.07 %).
+//! worlds", seeds 1-5: 188 of 306, 61.44 %).
 //!
 //! The test runs the built binary so that every default (camera, turbulence, fibre flux,
 //! estimator, commissioning) is the one the command uses; a library-level copy of those
@@ -91,7 +91,7 @@ fn module_twin_reconfiguration_matches_benchmarks() {
 }
 
 /// Seeds 1-5 in the default (adversarial) world, as BENCHMARKS.md's "Two worlds": pooled within
-/// one point of 63.07 % (193 of 306), each seed's final RMS within 3.5-7 um (quoted 4.47-5.83).
+/// one point of 61.44 % (188 of 306), each seed's final RMS within 3.5-7 um (quoted 4.41-5.89).
 #[test]
 fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
     let dir = std::env::temp_dir().join(format!("tessera-headline-adv-{}", std::process::id()));
@@ -111,7 +111,7 @@ fn module_twin_reconfiguration_in_the_adversarial_world_matches_benchmarks() {
     println!("pooled (adversarial): {pct:.2} % of {measured} within 5 um");
     assert_eq!(measured, 306, "targeted robots over seeds 1-5");
     assert!(
-        (pct - 63.07).abs() <= 1.0,
-        "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 63.07 % for the adversarial world"
+        (pct - 61.44).abs() <= 1.0,
+        "pooled {pct:.2} % within 5 um, BENCHMARKS.md quotes 61.44 % for the adversarial world"
     );
 }
