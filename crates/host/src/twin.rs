@@ -111,6 +111,11 @@ pub enum TwinPlaneError {
 /// CPU, then one ~70 us frame), so 2 ms leaves room for a few retransmissions.
 pub const FIRST_LIGHT_PROBE_TIMEOUT: Duration = Duration::from_millis(2);
 
+/// Discovery passes per segment at first light beyond one per node of the board-test record
+/// (a pass ends early when a node's answer is lost; the next searches the nodes still
+/// unassigned).
+pub const FIRST_LIGHT_PASSES: usize = 4;
+
 /// What first light found on every segment.
 #[derive(Debug, Clone, Default)]
 pub struct FirstLight {
@@ -244,7 +249,12 @@ impl TwinFocalPlane {
     }
 
     /// First light: UID discovery and node-id assignment on every segment at once, the ids
-    /// from the board-test record, over the segments' CAN buses (transports of `fp`).
+    /// from the board-test record, over the segments' CAN buses (transports of `fp`). A
+    /// search that lost a node (an answer the host interface missed makes a bit look like 1,
+    /// and the word's confirmation then fails) ends its pass early: the segment searches again
+    /// for the nodes still unassigned, until every node of the record is assigned or two
+    /// passes in a row find none (at most one pass per node of the record plus
+    /// [`FIRST_LIGHT_PASSES`]). A node whose confirmation was lost has its id all the same.
     pub fn first_light(&self, fp: &mut FocalPlane) -> Result<FirstLight, CommandError> {
         let maps = self.board_test_record();
         let reports = fp.fleet.each(|e| {
@@ -252,7 +262,23 @@ impl TwinFocalPlane {
                 .get(usize::from(e.segment))
                 .cloned()
                 .unwrap_or_default();
-            discover_segment(e, &map, &BTreeSet::new(), FIRST_LIGHT_PROBE_TIMEOUT)
+            let mut all = DiscoveryReport::default();
+            let mut taken = BTreeSet::new();
+            let mut empty = 0;
+            for _ in 0..map.len() + FIRST_LIGHT_PASSES {
+                let r = discover_segment(e, &map, &taken, FIRST_LIGHT_PROBE_TIMEOUT)?;
+                taken.extend(r.assigned.iter().map(|d| d.node));
+                empty = if r.assigned.is_empty() { empty + 1 } else { 0 };
+                all.assigned.extend(r.assigned);
+                all.probes += r.probes;
+                all.elapsed_s += r.elapsed_s;
+                all.problems.extend(r.problems);
+                // One silent pass may be a lost answer to its first probe; two are the end.
+                if empty >= 2 || all.assigned.len() >= map.len() {
+                    break;
+                }
+            }
+            Ok::<DiscoveryReport, CommandError>(all)
         });
         let segments = reports.into_iter().collect::<Result<Vec<_>, _>>()?;
         Ok(FirstLight { segments })

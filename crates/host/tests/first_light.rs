@@ -94,3 +94,30 @@ fn the_focal_plane_runs_first_light_itself_unless_ids_are_preassigned() {
         }
     }
 }
+
+#[test]
+fn first_light_searches_again_when_the_host_interface_loses_an_answer() {
+    let (layout, tw) = module_twin(false);
+    lock(&tw.plane).segments[0].bus.faults.host_drop_probability = 0.002;
+    let mut fp = tw.unassigned_focal_plane(layout, EngineConfig::default());
+    let fl = tw.first_light(&mut fp).unwrap();
+    // A lost answer makes a search bit look like 1; the word's confirmation then fails and the
+    // pass ends; the next pass finds the node again. A lost confirmation leaves a node with its
+    // id that the search no longer sees.
+    let problems = fl.problems();
+    assert!(
+        !problems.is_empty(),
+        "no answer was lost: raise the drop rate"
+    );
+    let unconfirmed = problems
+        .iter()
+        .filter(|p| p.contains("did not confirm"))
+        .count();
+    assert_eq!(fl.assigned() + unconfirmed, 63, "{problems:?}");
+    let drops = lock(&tw.plane).segments[0].stats().host_drops;
+    assert!(
+        drops >= problems.len() as u64,
+        "{drops} drops, {problems:?}"
+    );
+    assert_eq!(all_answer_with_ids(&mut fp), 63);
+}

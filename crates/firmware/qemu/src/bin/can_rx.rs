@@ -5,7 +5,8 @@
 //! is queued in the mock's transmit buffer inside the metered call, as on the chip. The
 //! digital twin charges these figures to its MCUs' CPU time.
 //!
-//! Run: `crates/firmware/qemu/run-can-rx.sh` (builds, then runs this binary under QEMU).
+//! Run: `cd crates/firmware/qemu && cargo run --release --bin can_rx` (the runner of
+//! `.cargo/config.toml` starts QEMU).
 #![no_std]
 #![no_main]
 
