@@ -58,7 +58,8 @@
 //!
 //! * the exact stuffed bit length and bus time of a frame in [`timing`];
 //! * `candump -L` log lines in [`candump`];
-//! * the DBC export for standard CAN tools in [`dbc`];
+//! * the DBC export for standard CAN tools in [`dbc`], and a Wireshark dissector generated
+//!   from the same tables in [`wireshark`];
 //! * CRC-32/ISO-HDLC in [`crc`].
 //!
 //! Features: `embedded-can` adds conversions to and from `embedded-can` 0.4 frames.
@@ -87,6 +88,7 @@ pub mod status;
 pub mod timing;
 pub mod trajectory;
 pub mod units;
+pub mod wireshark;
 
 pub use command::{COMMANDS, CommandCode, CommandInfo, Origin, Repeat, Runs};
 pub use frame::{Frame, FrameError};
