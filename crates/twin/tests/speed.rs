@@ -70,7 +70,8 @@ fn cruise_agrees_with_the_full_model_on_a_module_of_firmware_moves() {
         full.advance(100 * 500_000);
         fast.advance(100 * 500_000);
         for (r, (a, b)) in full
-            .oracle().joints_deg()
+            .oracle()
+            .joints_deg()
             .iter()
             .zip(fast.oracle().joints_deg())
             .enumerate()

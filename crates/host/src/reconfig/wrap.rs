@@ -282,10 +282,7 @@ pub fn wrap_plan(
     for &(r, _) in wraps {
         match (out.status.get(r), out.plan.trajectories.get(r)) {
             (Some(tessera_planner::RobotStatus::Blocked(why)), _) => {
-                blocked.push((
-                    r,
-                    format!("wrap across the alpha range end blocked: {why}"),
-                ));
+                blocked.push((r, format!("wrap across the alpha range end blocked: {why}")));
             }
             (_, Some(t)) => {
                 if let Some(slot) = plan.trajectories.get_mut(r) {
