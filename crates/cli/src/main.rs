@@ -10,7 +10,9 @@ use clap::{ArgAction, Parser, Subcommand};
 
 mod args;
 mod bus_load;
+mod calibrate;
 mod db;
+mod discovery;
 mod firmware;
 mod firmware_update;
 mod fleet;
@@ -60,6 +62,9 @@ enum Command {
     Twin(twin::TwinCmd),
     /// The main job: reconfigure the focal plane in closed loop (simulated by default).
     Reconfigure(reconfigure::ReconfigureArgs),
+    /// Calibration campaign: every robot through a pattern of poses, the FVC imaging each
+    /// step; each robot's fit written to the robot database as a new calibration version.
+    Calibrate(calibrate::CalibrateArgs),
     /// Fleet control: status, discovery, datum, go-to, stop, telemetry, config, low power.
     Fleet(fleet::FleetArgs),
     /// Segment capacity analysis from the protocol's real frame sizes.
@@ -120,6 +125,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Firmware(FirmwareGroup::Update(a)) => firmware_update::update(a),
         Command::Firmware(FirmwareGroup::Pack(a)) => firmware_update::pack(a),
         Command::Reconfigure(a) => reconfigure::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Fleet(a) => fleet::run(a),
         Command::BusLoad(a) => bus_load::run(a),
         Command::Layout(a) => layout::run(a),

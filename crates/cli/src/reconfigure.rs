@@ -70,6 +70,10 @@ pub(crate) struct ReconfigureArgs {
     /// last: the prior's Gaussian spectrum instead of von Karman). For attributing the loss.
     #[arg(long, value_delimiter = ',')]
     pub(crate) camera_without: Vec<tessera_twin::camera::CameraSource>,
+    /// Adversarial world: RMS per axis of each fiducial's true position about its catalogue
+    /// position, um.
+    #[arg(long, default_value_t = 3.0, value_parser = args::non_negative_f64)]
+    pub(crate) fiducial_error_um: f64,
     /// Adversarial world: outer scale of the von Karman dome turbulence, mm.
     #[arg(long, default_value_t = 300.0, value_parser = args::positive_f64)]
     pub(crate) turbulence_outer_mm: f64,
@@ -102,6 +106,13 @@ pub(crate) struct ReconfigureArgs {
     /// instead of from the commissioning datum pose (the night's first field, the default).
     #[arg(long)]
     pub(crate) previous_seed: Option<u64>,
+    /// Robot database (docs/calibration.md): the current calibration of every robot for the
+    /// kinematics and the planner, each robot's fitted backlash written to its firmware before
+    /// the datum, its gear scale on the blind move; disabled and offline robots are fixed
+    /// obstacles, never commanded. Without it, the nominal calibration and the catalogue
+    /// backlash.
+    #[arg(long, value_name = "PATH")]
+    pub(crate) db: Option<PathBuf>,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -125,6 +136,7 @@ fn true_camera_options(a: &ReconfigureArgs, camera: &mut FvcModel) -> Result<()>
         vk.outer_scale_mm = a.turbulence_outer_mm;
         vk.inner_scale_mm = a.turbulence_inner_mm;
     }
+    truth.fiducial_error_um = a.fiducial_error_um;
     for s in &a.camera_without {
         *truth = truth.without(*s, fwhm);
     }
@@ -173,10 +185,16 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     let wall = Instant::now();
     // A signal stops every robot between the loop's moves (`crate::interrupt`).
     let section = interrupt::stoppable("reconfigure");
-    let (simulated, mut fp) = a.bus.open(true)?;
+    let (simulated, mut fp) = a.bus.open(a.db.is_none())?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
-    let targets = match &a.targets {
+    if a.bus.first_boot {
+        // Nodes without ids nor datum: assign them and datum them, then the loop proceeds.
+        crate::discovery::first_boot(&simulated, &mut fp)?;
+        crate::discovery::first_boot_datum(&simulated, &mut fp);
+        interrupt::stop_if_requested(&mut fp)?;
+    }
+    let mut targets = match &a.targets {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -202,6 +220,18 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             .unwrap_or_else(|| tessera_host::reconfig::default_fibre_flux(a.bus.world)),
     );
     true_camera_options(&a, &mut camera)?;
+    // After the targets and the camera (both from the nominal model, so a run with and without
+    // the database aims at the same points through the same camera).
+    let from_db = match &a.db {
+        Some(p) => Some(crate::calibrate::use_database(
+            p,
+            &a.bus,
+            &simulated,
+            &mut fp,
+            &mut targets,
+        )?),
+        None => None,
+    };
     let mut sim_fvc;
     let mut twin_fvc;
     let fvc: &mut dyn tessera_host::reconfig::FiberViewCamera = match &simulated {
@@ -249,6 +279,10 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
             move_sigma_um: a.move_sigma_um,
             ..EstimatorConfig::default()
         },
+        fixed: from_db.as_ref().map_or_else(Vec::new, |d| d.fixed.clone()),
+        gear_scale: from_db
+            .as_ref()
+            .map_or_else(Vec::new, |d| d.gear_scale.clone()),
         ..ReconfigConfig::default()
     };
     let bar = ProgressBar::new_spinner();
@@ -316,6 +350,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
     }
     std::fs::write(a.out.join("residuals.csv"), csv)?;
+    simulated.print_twin_report();
     println!(
         "wrote {}/report.txt, quiver-{{0,{last}}}.svg, histogram-{{0,{last}}}.svg, residuals.csv ({:.1} s wall)",
         a.out.display(),
