@@ -150,19 +150,24 @@ mod tests {
         let mut prev = JointAngles::new(1.0, 1.0);
         let mut up = [0, 0];
         let mut down = [0, 0];
-        for j in &p {
+        for (k, j) in p.iter().enumerate() {
             assert!((10.0..=350.0).contains(&j.alpha_deg), "{j:?}");
             assert!((20.0..=170.0).contains(&j.beta_deg), "{j:?}");
-            for (k, d) in [j.alpha_deg - prev.alpha_deg, j.beta_deg - prev.beta_deg]
+            // Every step leaves the previous pose by more than any gear play before its final
+            // approach (beta repeats its angle at the sweeps' turning points: the approach
+            // still takes it 3 deg away and back).
+            let pre = cfg.pre_approach(k, *j);
+            for d in [pre.alpha_deg - prev.alpha_deg, pre.beta_deg - prev.beta_deg] {
+                assert!(d.abs() > 2.9, "step {k}: {d} deg to {pre:?}");
+            }
+            for (a, d) in [j.alpha_deg - prev.alpha_deg, j.beta_deg - prev.beta_deg]
                 .into_iter()
                 .enumerate()
             {
-                // Every step moves each axis well beyond any gear play.
-                assert!(d.abs() > 5.0, "step {d} at {j:?}");
                 if d > 0.0 {
-                    up[k] += 1;
-                } else {
-                    down[k] += 1;
+                    up[a] += 1;
+                } else if d < 0.0 {
+                    down[a] += 1;
                 }
             }
             prev = *j;
