@@ -44,7 +44,11 @@ pub(crate) fn print(tw: &TwinFocalPlane, rep: &CampaignReport, compensation: &[[
             backlash[k].push(fitted - play[r][k]);
             scale[k].push((m.gear_scale[k] - nominal[k].gear.ratio / parts[r][k].gear.ratio) * 1e6);
         }
-        if let (Some((_, obs)), Some(p)) = (rep.observations[r].last(), fibres.get(r)) {
+        // Only a robot seen in the last image is still where its last observation was.
+        let last_step = rep.steps.len().saturating_sub(1);
+        if let (Some((step, obs)), Some(p)) = (rep.observations[r].last(), fibres.get(r))
+            && *step == last_step
+        {
             let q = m.fibre_mm(obs.commanded, obs.positive);
             now.push((q[0] - p[0]).hypot(q[1] - p[1]) * 1e3);
         }
