@@ -73,6 +73,10 @@ pub(crate) struct BusArgs {
     /// Record every frame of segment 0 as a `candump -L` log.
     #[arg(long)]
     pub(crate) record: Option<String>,
+    /// Time of the recording's bus-time zero, Unix seconds (default: chosen so that the
+    /// recording's first moment is the wall clock when it began).
+    #[arg(long, value_parser = crate::slcan::unix_seconds_us)]
+    pub(crate) record_epoch: Option<u64>,
     /// Seed of every random draw of the simulation.
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
@@ -82,9 +86,10 @@ pub(crate) struct BusArgs {
     /// Simulation (`sim` only): fraction of frames one receiver misses (FIFO overrun).
     #[arg(long, default_value_t = 0.0, value_parser = args::probability)]
     pub(crate) rx_drop_rate: f64,
-    /// Simulation: nodes start unassigned and without datum, and stay so (first boot: run
-    /// `tessera fleet discover` yourself). Without it the twin's nodes still boot unassigned,
-    /// but discovery and node-id assignment run first, as at first light.
+    /// Simulation: nodes start unassigned and without datum (first boot): `fleet discover`
+    /// assigns them itself; any other command first runs discovery with the board-test
+    /// record, then proceeds without a datum (`reconfigure` datums them). Without it the
+    /// twin's nodes still boot unassigned, but first light assigns them and they are datumed.
     #[arg(long)]
     pub(crate) first_boot: bool,
     /// Twin: boot the nodes with their ids already in the firmware, skipping first-light
@@ -119,6 +124,7 @@ pub(crate) struct BusArgs {
 }
 
 /// The simulated focal plane behind the buses, if any.
+#[allow(clippy::large_enum_variant)] // one value per process, never moved in a loop
 pub(crate) enum Simulated {
     /// Hardware: nothing simulated.
     None,
@@ -126,6 +132,49 @@ pub(crate) enum Simulated {
     Sim(SimFocalPlane),
     /// The digital twin.
     Twin(TwinFocalPlane),
+}
+
+impl Simulated {
+    /// On the twin, what its buses and CPUs counted (twin-side: a host reads none of it from
+    /// the nodes; its own interface's counters are the "host" figures).
+    pub(crate) fn print_twin_report(&self) {
+        let Self::Twin(twin) = self else {
+            return;
+        };
+        let p = tessera_host::transport::twin::lock(&twin.plane);
+        let mut bus = tessera_twin::BusStats::default();
+        let mut cpu = tessera_twin::CpuStats::default();
+        let mut host_max = (0u16, 0u16);
+        for s in &p.segments {
+            bus.accumulate(&s.stats());
+            cpu.accumulate(&s.cpu_stats());
+            host_max = (
+                host_max.0.max(s.host_errors.max_tec),
+                host_max.1.max(s.host_errors.max_rec),
+            );
+        }
+        let mcus = p.robot_count().max(1) as f64;
+        let elapsed = (bus.elapsed_ns as f64).max(1.0);
+        println!(
+            "twin buses ({} segment(s), totals; load is the mean over the segments):",
+            p.segments.len()
+        );
+        let mut mean = bus;
+        mean.busy_ns /= p.segments.len().max(1) as u64;
+        println!("{mean}");
+        println!(
+            "host interfaces max TEC {}, max REC {}",
+            host_max.0, host_max.1
+        );
+        println!(
+            "twin CPUs       mean load {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
+            100.0 * cpu.busy_ns as f64 / (elapsed * mcus),
+            100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
+            cpu.late_ticks,
+            cpu.max_tick_latency_ns as f64 * 1e-3,
+            cpu.lost_ticks
+        );
+    }
 }
 
 impl BusArgs {
@@ -255,7 +304,12 @@ impl BusArgs {
             let f = File::create(path).with_context(|| format!("creating {path}"))?;
             let first = transports.remove(0);
             let name = first.name().to_owned();
-            transports.insert(0, Box::new(Recorder::new(first, BufWriter::new(f), &name)));
+            let out = BufWriter::new(f);
+            let rec = match self.record_epoch {
+                Some(us) => Recorder::with_epoch_us(first, out, &name, us),
+                None => Recorder::new(first, out, &name),
+            };
+            transports.insert(0, Box::new(rec));
         }
         Ok(transports)
     }

@@ -12,6 +12,7 @@ mod args;
 mod bus_load;
 mod calibrate;
 mod db;
+mod discovery;
 mod firmware;
 mod firmware_update;
 mod fleet;

@@ -1,12 +1,18 @@
 //! `tessera protocol ...`: inspect the CAN protocol, export it for standard tools, decode logs.
 
+mod sample;
+
 use std::io::{BufRead, Write};
 use std::ops::RangeInclusive;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
-use tessera_protocol::{Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing};
+use tessera_host::transport::candump as candump_log;
+use tessera_host::transport::pcap::PcapWriter;
+use tessera_protocol::{
+    Address, COMMANDS, Id, Origin, Runs, candump, dbc, decode, timing, wireshark,
+};
 
 /// Protocol tools.
 #[derive(Subcommand)]
@@ -39,6 +45,33 @@ pub(crate) enum ProtocolCmd {
         #[arg(long)]
         strict: bool,
     },
+    /// Write a Wireshark dissector (Lua) generated from the same tables as the DBC:
+    /// `wireshark -X lua_script:tessera.lua capture.pcap`.
+    Wireshark {
+        /// Output file (default: standard output).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+    },
+    /// Convert a `candump -L` log into a pcap capture (LINKTYPE_CAN_SOCKETCAN) for Wireshark
+    /// and tshark; lines that are not candump -L are skipped with a note.
+    Pcap {
+        /// Log file; standard input when absent.
+        file: Option<PathBuf>,
+        /// Capture file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// Record a short twin-module session with every kind of Tessera traffic (requests to a
+    /// node, a board and the segment, replies, refusals, bootloader traffic, firmware chunks)
+    /// as a `candump -L` log, to try the standard tools on.
+    Sample {
+        /// Log file to write.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Unix time of bus-time zero, seconds (default: the wall clock at the start).
+        #[arg(long, value_parser = crate::slcan::unix_seconds_us)]
+        epoch: Option<u64>,
+    },
     /// Print the command table (code, name, flags, description) as Markdown.
     Commands,
     /// Explain one identifier (hexadecimal, e.g. 0C8A4C10).
@@ -68,13 +101,48 @@ pub(crate) fn run(cmd: ProtocolCmd) -> Result<()> {
             write_output(out.as_deref(), &text)
         }
         ProtocolCmd::Decode { file, strict } => {
-            let reader: Box<dyn BufRead> = match &file {
-                Some(p) => Box::new(std::io::BufReader::new(
-                    std::fs::File::open(p).with_context(|| format!("opening {}", p.display()))?,
-                )),
-                None => Box::new(std::io::BufReader::new(std::io::stdin())),
-            };
-            decode_log(reader, strict)
+            let reader = open_log(file.as_deref())?;
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            let c = decode_log(reader, &mut out, &mut std::io::stderr())?;
+            out.flush()?;
+            eprintln!(
+                "{} messages decoded, {} error frames, {} lines skipped",
+                c.messages, c.error_frames, c.skipped
+            );
+            if strict && c.skipped > 0 {
+                bail!("{} lines could not be decoded (--strict)", c.skipped);
+            }
+            Ok(())
+        }
+        ProtocolCmd::Wireshark { out } => {
+            let mut text = String::new();
+            wireshark::write_dissector(&mut text).context("formatting the dissector")?;
+            write_output(out.as_deref(), &text)
+        }
+        ProtocolCmd::Pcap { file, out } => {
+            let f = std::fs::File::create(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let mut w = PcapWriter::new(std::io::BufWriter::new(f))?;
+            let skipped = convert_to_pcap(open_log(file.as_deref())?, &mut w)?;
+            let packets = w.packets;
+            w.finish()
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!(
+                "{packets} frames written to {}, {skipped} lines skipped",
+                out.display()
+            );
+            Ok(())
+        }
+        ProtocolCmd::Sample { out, epoch } => {
+            let f = std::fs::File::create(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let frames = sample::record(std::io::BufWriter::new(f), epoch)?;
+            eprintln!(
+                "{frames} frames of a twin module recorded in {}",
+                out.display()
+            );
+            Ok(())
         }
         ProtocolCmd::Commands => {
             print!("{}", command_table());
@@ -187,38 +255,115 @@ fn write_output(path: Option<&std::path::Path>, text: &str) -> Result<()> {
     }
 }
 
-fn decode_log(reader: impl BufRead, strict: bool) -> Result<()> {
-    let (mut good, mut bad) = (0usize, 0usize);
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    for (n, line) in reader.lines().enumerate() {
-        let line = line.with_context(|| format!("reading line {}", n + 1))?;
-        if line.trim().is_empty() || line.trim_start().starts_with('#') {
-            continue;
+fn open_log(file: Option<&std::path::Path>) -> Result<Box<dyn BufRead>> {
+    Ok(match file {
+        Some(p) => Box::new(std::io::BufReader::new(
+            std::fs::File::open(p).with_context(|| format!("opening {}", p.display()))?,
+        )),
+        None => Box::new(std::io::BufReader::new(std::io::stdin())),
+    })
+}
+
+/// Calls `f` with each candump -L line's number and bytes (blank lines and `#` comments
+/// skipped), reading bytes so that a non-UTF-8 byte spoils only its own line.
+fn for_each_line(
+    mut reader: impl BufRead,
+    mut f: impl FnMut(usize, &[u8]) -> Result<()>,
+) -> Result<()> {
+    let mut buf = Vec::new();
+    for n in 1.. {
+        buf.clear();
+        if reader
+            .read_until(b'\n', &mut buf)
+            .with_context(|| format!("reading line {n}"))?
+            == 0
+        {
+            break;
         }
-        match candump::parse_line(&line) {
-            Ok(l) => match decode(&l.frame) {
-                Ok(msg) => {
-                    good += 1;
-                    writeln!(out, "({}.{:06}) {} {}", l.secs, l.micros, l.interface, msg)?;
-                }
-                Err(e) => {
-                    bad += 1;
-                    writeln!(out, "line {}: {}: {e}", n + 1, l.frame)?;
-                }
-            },
-            Err(e) => {
-                bad += 1;
-                writeln!(out, "line {}: {e}: {line}", n + 1)?;
-            }
+        let text = buf.trim_ascii();
+        if !text.is_empty() && !text.starts_with(b"#") {
+            f(n, text)?;
         }
-    }
-    out.flush()?;
-    eprintln!("{good} messages decoded, {bad} lines not Tessera frames");
-    if strict && bad > 0 {
-        bail!("{bad} lines could not be decoded");
     }
     Ok(())
+}
+
+/// Writes every frame of a log to `w`; returns the number of lines skipped (each noted on
+/// standard error).
+fn convert_to_pcap(reader: impl BufRead, w: &mut PcapWriter<impl Write>) -> Result<usize> {
+    let mut skipped = 0;
+    for_each_line(reader, |n, text| {
+        match candump_log::parse(text) {
+            Ok(r) => w.write(&r)?,
+            Err(e) => {
+                skipped += 1;
+                eprintln!("line {n}: skipped, {e}: {}", String::from_utf8_lossy(text));
+            }
+        }
+        Ok(())
+    })?;
+    Ok(skipped)
+}
+
+/// What `tessera protocol decode` found in a log.
+#[derive(Debug, Default, PartialEq, Eq)]
+struct DecodeCounts {
+    /// Tessera messages decoded.
+    messages: usize,
+    /// Error frames (shown, with their classes).
+    error_frames: usize,
+    /// Lines skipped with a note: not candump -L, other traffic, or frames that are not Tessera
+    /// messages.
+    skipped: usize,
+}
+
+/// Decodes a `candump -L` log read as bytes: messages and error frames to `out`, one note per
+/// skipped line to `notes`.
+fn decode_log(
+    reader: impl BufRead,
+    out: &mut impl Write,
+    notes: &mut impl Write,
+) -> Result<DecodeCounts> {
+    let mut counts = DecodeCounts::default();
+    for_each_line(reader, |n, text| {
+        let record = match candump_log::parse(text) {
+            Ok(r) => r,
+            Err(e) => {
+                counts.skipped += 1;
+                let shown = String::from_utf8_lossy(text);
+                writeln!(notes, "line {n}: skipped, {e}: {shown}")?;
+                return Ok(());
+            }
+        };
+        let stamp = format!(
+            "({}.{:06}) {}",
+            record.time_us / 1_000_000,
+            record.time_us % 1_000_000,
+            record.interface
+        );
+        if let candump_log::Body::Error { class, .. } = &record.body {
+            counts.error_frames += 1;
+            let names = candump_log::error_class_names(*class).join(", ");
+            writeln!(out, "{stamp} error frame, class {class:#05x} ({names})")?;
+            return Ok(());
+        }
+        let decoded = record
+            .tessera_frame()
+            .map_err(|e| e.to_string())
+            .and_then(|f| decode(&f).map_err(|e| format!("{f}: {e}")));
+        match decoded {
+            Ok(msg) => {
+                counts.messages += 1;
+                writeln!(out, "{stamp} {msg}")?;
+            }
+            Err(e) => {
+                counts.skipped += 1;
+                writeln!(notes, "line {n}: skipped, {e}")?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(counts)
 }
 
 /// The command table as Markdown.
@@ -262,9 +407,30 @@ mod tests {
     }
 
     #[test]
-    fn decode_reports_bad_lines() {
-        let log = "(1.000000) can0 00000000#\n(1.5) can0 123#00\nnot a line\n";
-        assert!(decode_log(std::io::Cursor::new(log), false).is_ok());
-        assert!(decode_log(std::io::Cursor::new(log), true).is_err());
+    fn decode_skips_bad_lines_with_a_note_each() {
+        let log: &[u8] = b"(1.000000) can0 00000000#\n(1.5) can0 123#00 R\nnot a line\n\
+            (1.6) can\xff0 00000000# T\n(1.7) can0 20000040#0000000000000000\n\
+            (1.8) can0 0C8A4C10#\xfe\n(1.9) can0 1FFFFFFF#00\n";
+        let (mut out, mut notes) = (Vec::new(), Vec::new());
+        let c = decode_log(log, &mut out, &mut notes).unwrap();
+        assert_eq!(
+            c,
+            DecodeCounts {
+                messages: 2,
+                error_frames: 1,
+                skipped: 4
+            }
+        );
+        let notes = String::from_utf8(notes).unwrap();
+        assert_eq!(notes.lines().count(), 4, "{notes}");
+        for n in [2, 3, 6, 7] {
+            assert!(notes.contains(&format!("line {n}: skipped")), "{notes}");
+        }
+        let out = String::from_utf8(out).unwrap();
+        assert!(
+            out.contains("(1.600000) can\u{fffd}0 host -> m0.b0.p0 stop"),
+            "{out}"
+        );
+        assert!(out.contains("error frame, class 0x040 (bus off)"), "{out}");
     }
 }

@@ -70,6 +70,10 @@ pub(crate) struct ReconfigureArgs {
     /// last: the prior's Gaussian spectrum instead of von Karman). For attributing the loss.
     #[arg(long, value_delimiter = ',')]
     pub(crate) camera_without: Vec<tessera_twin::camera::CameraSource>,
+    /// Adversarial world: RMS per axis of each fiducial's true position about its catalogue
+    /// position, um.
+    #[arg(long, default_value_t = 3.0, value_parser = args::non_negative_f64)]
+    pub(crate) fiducial_error_um: f64,
     /// Adversarial world: outer scale of the von Karman dome turbulence, mm.
     #[arg(long, default_value_t = 300.0, value_parser = args::positive_f64)]
     pub(crate) turbulence_outer_mm: f64,
@@ -132,6 +136,7 @@ fn true_camera_options(a: &ReconfigureArgs, camera: &mut FvcModel) -> Result<()>
         vk.outer_scale_mm = a.turbulence_outer_mm;
         vk.inner_scale_mm = a.turbulence_inner_mm;
     }
+    truth.fiducial_error_um = a.fiducial_error_um;
     for s in &a.camera_without {
         *truth = truth.without(*s, fwhm);
     }
@@ -183,6 +188,12 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     let (simulated, mut fp) = a.bus.open(a.db.is_none())?;
     interrupt::watch(&mut fp);
     interrupt::stop_if_requested(&mut fp)?;
+    if a.bus.first_boot {
+        // Nodes without ids nor datum: assign them and datum them, then the loop proceeds.
+        crate::discovery::first_boot(&simulated, &mut fp)?;
+        crate::discovery::first_boot_datum(&simulated, &mut fp);
+        interrupt::stop_if_requested(&mut fp)?;
+    }
     let mut targets = match &a.targets {
         Some(p) => {
             let text =
@@ -339,6 +350,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
     }
     std::fs::write(a.out.join("residuals.csv"), csv)?;
+    simulated.print_twin_report();
     println!(
         "wrote {}/report.txt, quiver-{{0,{last}}}.svg, histogram-{{0,{last}}}.svg, residuals.csv ({:.1} s wall)",
         a.out.display(),

@@ -430,6 +430,38 @@ pub const MESSAGES: &[Message] = &[
     ),
 ];
 
+/// Calls `f` with each wire value and name of a value table.
+pub fn for_each_value(
+    v: Values,
+    f: &mut impl FnMut(u8, &'static str) -> fmt::Result,
+) -> fmt::Result {
+    use crate::msg::types::{
+        Axes, AxisDrive, AxisSel, ConfigKey, FaultKind, IdentifyPage, LowPowerMode, Program,
+        Trigger, UpdateState,
+    };
+    macro_rules! each {
+        ($t:ty) => {
+            for x in <$t>::ALL {
+                f(x.to_u8(), x.name())?;
+            }
+        };
+    }
+    match v {
+        Values::None => {}
+        Values::AxisDrive => each!(AxisDrive),
+        Values::Axes => each!(Axes),
+        Values::Trigger => each!(Trigger),
+        Values::ConfigKey => each!(ConfigKey),
+        Values::AxisSel => each!(AxisSel),
+        Values::IdentifyPage => each!(IdentifyPage),
+        Values::LowPowerMode => each!(LowPowerMode),
+        Values::FaultKind => each!(FaultKind),
+        Values::UpdateState => each!(UpdateState),
+        Values::Program => each!(Program),
+    }
+    Ok(())
+}
+
 /// The payload of a refusal ([`Reply::Rejected`]): the node's status word, so that a tool can
 /// say why (the flags are [`Status::FLAGS`]; the dissector names them).
 pub const REFUSAL: &[Signal] = &[sig("status", 0, 32)];
