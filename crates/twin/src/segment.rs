@@ -80,6 +80,8 @@ pub struct Segment {
     received: Vec<Received>,
     deferred: Vec<Deferred>,
     slice_end_ns: u64,
+    /// The host's frames with their end of frame, once asked for (recordings).
+    host_sent: Option<Vec<Received>>,
     syncs: Vec<(u64, usize)>,
     now_ns: u64,
 }
@@ -105,6 +107,7 @@ impl Segment {
             received: Vec::new(),
             deferred: Vec::new(),
             slice_end_ns: 0,
+            host_sent: None,
             syncs: Vec::new(),
             now_ns: 0,
         }
@@ -139,6 +142,20 @@ impl Segment {
     /// Removes and returns what the host interface received, oldest first.
     pub fn take_received(&mut self) -> Vec<Received> {
         std::mem::take(&mut self.received)
+    }
+
+    /// From now on, keeps every host frame with its end-of-frame time for
+    /// [`Self::take_host_transmitted`] (a recording stamps host frames when on the wire).
+    pub fn report_host_transmissions(&mut self) {
+        self.host_sent.get_or_insert_with(Vec::new);
+    }
+
+    /// Removes and returns the host frames that completed since the last call, oldest first.
+    pub fn take_host_transmitted(&mut self) -> Vec<Received> {
+        self.host_sent
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     /// Schedules a sync-line pulse (falling edge) on `board` at `at_ns` (now if in the past).
@@ -504,6 +521,12 @@ impl Segment {
         let runs = self.bus.runs;
         let n = runs.at(eof_ns, bit);
         let sending = |w: Who| group.iter().any(|c| c.who == w);
+        if let (true, Some(sent)) = (sending(Who::Host), self.host_sent.as_mut()) {
+            sent.push(Received {
+                at_ns: eof_ns,
+                frame: *frame,
+            });
+        }
         if !sending(Who::Host) && self.host_errors.recover(start, &runs, bit) {
             self.host_errors.on_rx_ok(eof_ns, n);
             if !self.bus.host_drops() {

@@ -7,10 +7,6 @@ use super::{
     BULK_ENTRIES, DBC_MASK, Entry, MESSAGE_ID_MASK, Mux, Signal, Values, bulk_entries, entries_for,
 };
 use crate::id::{Address, Direction, NodeId};
-use crate::msg::types::{
-    Axes, AxisDrive, AxisSel, ConfigKey, FaultKind, IdentifyPage, LowPowerMode, Program, Trigger,
-    UpdateState,
-};
 
 /// What a DBC file covers.
 #[derive(Debug, Clone)]
@@ -213,28 +209,8 @@ impl Write for Digits {
     }
 }
 
-pub(super) fn value_table(v: Values, out: &mut impl Write) -> fmt::Result {
-    macro_rules! each {
-        ($t:ty) => {
-            for x in <$t>::ALL {
-                write!(out, " {} \"{}\"", x.to_u8(), x.name())?;
-            }
-        };
-    }
-    match v {
-        Values::None => {}
-        Values::AxisDrive => each!(AxisDrive),
-        Values::Axes => each!(Axes),
-        Values::Trigger => each!(Trigger),
-        Values::ConfigKey => each!(ConfigKey),
-        Values::AxisSel => each!(AxisSel),
-        Values::IdentifyPage => each!(IdentifyPage),
-        Values::LowPowerMode => each!(LowPowerMode),
-        Values::FaultKind => each!(FaultKind),
-        Values::UpdateState => each!(UpdateState),
-        Values::Program => each!(Program),
-    }
-    Ok(())
+fn value_table(v: Values, out: &mut impl Write) -> fmt::Result {
+    super::for_each_value(v, &mut |k, name| write!(out, " {k} \"{name}\""))
 }
 
 /// The default address of the masked file: node m0.b0.p0.
