@@ -161,7 +161,7 @@ impl Simulated {
             host_max.0, host_max.1
         );
         println!(
-            "twin CPUs       mean load {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
+            "twin CPUs       mean load over the run {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
             100.0 * cpu.busy_ns as f64 / (elapsed * mcus),
             100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
             cpu.late_ticks,

@@ -389,6 +389,7 @@ fn bus(a: BusArgs) -> Result<()> {
     let mut b = Bench::uniform(a.board.config()?, 90.0, 90.0, a.board.seed)?;
     b.seg.bus.faults.corrupt_probability = a.corrupt;
     let ticks = (a.seconds * 2000.0) as u64;
+    let (cpu0, t0) = (b.seg.cpu_stats(), b.seg.now_ns());
     let mut answered = 0usize;
     let mut asked = 0usize;
     let mut k = 0u64;
@@ -406,8 +407,10 @@ fn bus(a: BusArgs) -> Result<()> {
     }
     println!("polled {asked} status requests, {answered} frames received by the host");
     println!("{}", b.seg.stats());
+    // CPU over the polling window (the boot before it runs the bootloader, not metered).
     let cpu = b.seg.cpu_stats();
-    let elapsed = (b.seg.now_ns() as f64).max(1.0);
+    let elapsed = ((b.seg.now_ns() - t0) as f64).max(1.0);
+    let busy = cpu.busy_ns - cpu0.busy_ns;
     println!(
         "host interface  TEC {} REC {} ({:?}), max TEC {}",
         b.seg.host_errors.tec,
@@ -417,7 +420,7 @@ fn bus(a: BusArgs) -> Result<()> {
     );
     println!(
         "CPUs            mean load {:.2} %, busiest {:.2} %; {} late ticks (max {:.1} us), {} lost",
-        100.0 * cpu.busy_ns as f64 / (elapsed * 21.0),
+        100.0 * busy as f64 / (elapsed * 21.0),
         100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
         cpu.late_ticks,
         cpu.max_tick_latency_ns as f64 * 1e-3,

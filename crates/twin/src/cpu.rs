@@ -137,7 +137,7 @@ pub struct CpuStats {
     pub max_tick_latency_ns: u64,
     /// Largest delay from a frame's end of frame to its handler's start, ns.
     pub max_frame_latency_ns: u64,
-    /// Largest CPU time of one MCU among those accumulated, ns.
+    /// Largest CPU time of one MCU among those accumulated, ns (one CPU: its own).
     pub max_mcu_busy_ns: u64,
 }
 
@@ -145,7 +145,7 @@ impl CpuStats {
     /// Adds another CPU's counters (maxima of the maxima).
     pub fn accumulate(&mut self, o: &CpuStats) {
         self.busy_ns += o.busy_ns;
-        self.max_mcu_busy_ns = self.max_mcu_busy_ns.max(o.max_mcu_busy_ns.max(o.busy_ns));
+        self.max_mcu_busy_ns = self.max_mcu_busy_ns.max(o.max_mcu_busy_ns);
         self.late_ticks += o.late_ticks;
         self.lost_ticks += o.lost_ticks;
         self.max_tick_latency_ns = self.max_tick_latency_ns.max(o.max_tick_latency_ns);
@@ -232,6 +232,7 @@ impl Cpu {
     fn run(&mut self, start: u64, ns: u64) -> u64 {
         self.free_at_ns = start + ns;
         self.stats.busy_ns += ns;
+        self.stats.max_mcu_busy_ns = self.stats.busy_ns;
         self.free_at_ns
     }
 }
@@ -268,6 +269,11 @@ mod tests {
             TickSlot::Lost
         );
         assert_eq!(cpu.stats.lost_ticks, 1);
+        let mut two = CpuStats::default();
+        two.accumulate(&cpu.stats);
+        two.accumulate(&Cpu::new(CpuCost::default()).stats);
+        assert_eq!(two.max_mcu_busy_ns, cpu.stats.busy_ns);
+        assert_eq!(two.busy_ns, cpu.stats.busy_ns);
     }
 
     #[test]
