@@ -27,6 +27,7 @@
 //! segment), the FVC's exposure and readout per image, and the host's CPU time for planning,
 //! measurement and fitting.
 
+pub mod backlash;
 pub mod pattern;
 mod step;
 
@@ -37,6 +38,7 @@ use tessera_geometry::JointAngles;
 use tessera_metrology::pipeline::MeasureConfig;
 use tessera_planner::PlannerConfig;
 
+pub use backlash::{PerRobotResult, read_backlash_compensation, write_backlash_compensation};
 pub use pattern::PatternConfig;
 
 use crate::fleet::FocalPlane;
@@ -104,7 +106,7 @@ impl CampaignRobots {
 #[derive(Debug, Clone, PartialEq)]
 pub enum RobotOutcome {
     /// Its fit.
-    Fitted(RobotFit),
+    Fitted(Box<RobotFit>),
     /// It failed: the stage (`plan`, `verify`, `move`, `measure`, `fit`, ...) and why.
     Failed {
         /// Where.
@@ -210,6 +212,17 @@ pub enum CampaignError {
         /// Why.
         source: tessera_planner::PlanError,
     },
+    /// The verifier rejected a step's plan for many robots at once: the pattern or a setting
+    /// is wrong for this plane, not one robot.
+    #[error("the verifier rejected step {step} for {robots} robots; first finding: {first}")]
+    Rejected {
+        /// The step.
+        step: usize,
+        /// Robots named.
+        robots: usize,
+        /// The first finding.
+        first: String,
+    },
 }
 
 /// Progress of a campaign, and the operator's stop.
@@ -302,7 +315,7 @@ fn fit_one(
 ) -> RobotOutcome {
     let points: Vec<Observation> = obs.iter().map(|(_, o)| *o).collect();
     match fit_robot(&RobotModel::from_geometry(prior), &points, &cfg.fit) {
-        Ok(f) => RobotOutcome::Fitted(f),
+        Ok(f) => RobotOutcome::Fitted(Box::new(f)),
         Err(e) => RobotOutcome::Failed {
             stage: "fit".into(),
             reason: e.to_string(),
