@@ -107,9 +107,15 @@ pub enum TwinPlaneError {
     },
 }
 
-/// Probe timeout of first-light discovery: a node answers from its receive handler (~8 us of
-/// CPU, then one ~70 us frame), so 2 ms leaves room for a few retransmissions.
-pub const FIRST_LIGHT_PROBE_TIMEOUT: Duration = Duration::from_millis(2);
+/// Probe timeout of first-light discovery, counted from the request's queueing: the probe
+/// (~110 bits at 1 Mbit/s), the answering nodes' receive handler (840 instructions, 6.6 us at
+/// 170 MHz, after at most one 9.5 us tick) and the merged empty answer (~65 bits) take ~0.19
+/// ms; 0.5 ms leaves room for one retransmission of each. A silent probe costs the whole
+/// timeout, and half the probes of a search are silent, so the timeout sets the discovery
+/// time (`tessera fleet discover` waits 2 ms: twice as long on the twin, whose transport hands
+/// frames over every 0.5 ms; BENCHMARKS.md "Bus and boards"). An answer lost all the same only
+/// costs a repeated pass ([`TwinFocalPlane::first_light`]).
+pub const FIRST_LIGHT_PROBE_TIMEOUT: Duration = Duration::from_micros(500);
 
 /// Discovery passes per segment at first light beyond one per node of the board-test record
 /// (a pass ends early when a node's answer is lost; the next searches the nodes still

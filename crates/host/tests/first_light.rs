@@ -62,9 +62,10 @@ fn a_module_is_discovered_by_uid_and_every_robot_answers_at_its_address() {
         (97.0..=100.0).contains(&per_node),
         "{per_node} probes per node"
     );
-    // Bus time: each probe is a request, then one answer or a 2 ms silence.
+    // Bus time: a silent probe waits out the 0.5 ms timeout; an answered one ends when the
+    // twin transport next hands frames over, at its 0.5 ms step: ~6,200 x 0.5 ms.
     assert!(
-        (3.0..12.0).contains(&seg.elapsed_s),
+        (2.5..4.0).contains(&seg.elapsed_s),
         "{} s of bus time",
         seg.elapsed_s
     );
@@ -90,7 +91,7 @@ fn the_focal_plane_runs_first_light_itself_unless_ids_are_preassigned() {
         if preassigned {
             assert!(spent < 0.01 && merged == 0, "{spent} s, {merged} merged");
         } else {
-            assert!(spent > 3.0 && merged > 0, "{spent} s, {merged} merged");
+            assert!(spent > 2.5 && merged > 0, "{spent} s, {merged} merged");
         }
     }
 }
@@ -120,4 +121,26 @@ fn first_light_searches_again_when_the_host_interface_loses_an_answer() {
         "{drops} drops, {problems:?}"
     );
     assert_eq!(all_answer_with_ids(&mut fp), 63);
+}
+
+/// First light on a full segment (756 nodes), printed for BENCHMARKS.md "Bus and boards":
+/// `cargo test --release -p tessera-host --test first_light -- --ignored --nocapture`.
+#[test]
+#[ignore = "slow: first light of a 756-node segment, ~37 s of virtual time on the twin"]
+fn first_light_of_a_segment() {
+    let layout = Layout::preset("segment").unwrap();
+    let tw = TwinFocalPlane::new(&layout, &TwinConfig::default()).unwrap();
+    let mut fp = tw.unassigned_focal_plane(layout, EngineConfig::default());
+    let wall = std::time::Instant::now();
+    let fl = tw.first_light(&mut fp).unwrap();
+    let stats = lock(&tw.plane).segments[0].stats();
+    println!(
+        "segment first light: {} nodes, {} probes, {:.2} s of bus time, {:.1} s wall\n{stats}",
+        fl.assigned(),
+        fl.probes(),
+        fl.elapsed_s(),
+        wall.elapsed().as_secs_f64()
+    );
+    assert_eq!(fl.assigned(), 756, "{:?}", fl.problems());
+    assert!((30.0..45.0).contains(&fl.elapsed_s()), "{}", fl.elapsed_s());
 }
