@@ -2,6 +2,8 @@
 //! over CAN (the protocol's UID search, whose simultaneous answers merge on the wire) and gives
 //! it the id of the board-test record; then the robots answer at their addresses.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeSet;
 
 use tessera_geometry::Layout;

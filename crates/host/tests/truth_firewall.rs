@@ -4,6 +4,8 @@
 //! module of `tessera-host` (engine, fleet, transport, the reconfiguration loop's steps, the
 //! planner's inputs) names the oracle, the twin crate or a truth accessor.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 
 /// Words a control-path module must not contain (outside comments).
