@@ -369,7 +369,7 @@ fn first_light(twin: &TwinFocalPlane, fp: &mut FocalPlane) -> Result<()> {
         .context("first light (UID discovery and node-id assignment)")?;
     let robots = fp.layout.robots.len();
     println!(
-        "first light: {} of {robots} nodes discovered by UID and given their ids from the          board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
+        "first light: {} of {robots} nodes discovered by UID and given their ids from the board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
         fl.assigned(),
         fl.probes(),
         fl.elapsed_s(),
