@@ -167,7 +167,7 @@ impl Simulated {
             host_max.0, host_max.1
         );
         println!(
-            "twin CPUs       mean load {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
+            "twin CPUs       mean load over the run {:.2} %, busiest MCU {:.2} %; {} late ticks (max {:.1} us late), {} lost ticks (overruns)",
             100.0 * cpu.busy_ns as f64 / (elapsed * mcus),
             100.0 * cpu.max_mcu_busy_ns as f64 / elapsed,
             cpu.late_ticks,
@@ -369,7 +369,7 @@ fn first_light(twin: &TwinFocalPlane, fp: &mut FocalPlane) -> Result<()> {
         .context("first light (UID discovery and node-id assignment)")?;
     let robots = fp.layout.robots.len();
     println!(
-        "first light: {} of {robots} nodes discovered by UID and given their ids from the          board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
+        "first light: {} of {robots} nodes discovered by UID and given their ids from the board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
         fl.assigned(),
         fl.probes(),
         fl.elapsed_s(),
