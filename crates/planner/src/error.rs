@@ -48,6 +48,15 @@ pub enum PlanError {
     /// Folded robots of this instrument collide with each other, so no safe staging exists.
     #[error("folded robots {0} and {1} collide: the instrument has no collision-free folded state")]
     UnsafeFold(usize, usize),
+    /// A trajectory the protocol's encoding cannot carry (off its grid, or refused by
+    /// [`tessera_protocol::trajectory::TrajectoryUpload::new`]).
+    #[error("robot {robot}: trajectory cannot be uploaded: {message}")]
+    Encoding {
+        /// Robot index.
+        robot: usize,
+        /// What the encoding refused.
+        message: String,
+    },
     /// A geometry error.
     #[error(transparent)]
     Geometry(#[from] tessera_geometry::GeometryError),

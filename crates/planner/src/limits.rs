@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use tessera_protocol::{trajectory, units};
+
 use crate::error::PlanError;
 
 /// Speed and acceleration limits of one axis, at the joint (gear output).
@@ -71,9 +73,12 @@ pub struct MotionLimits {
     pub beta: AxisLimits,
 }
 
-/// The resolution and step bounds of the firmware's trajectory encoding (protocol crate,
-/// `trajectory`): waypoint times in 0.5 ms ticks (2 kHz), angles in 0.0005 deg, each step at
-/// most 4095 ticks and 262 deg, at most 50 waypoints per axis after the start angle.
+/// The resolution and step bounds of the firmware's trajectory encoding
+/// ([`tessera_protocol::trajectory`], the one place they are written): waypoint times in
+/// 0.5 ms ticks (2 kHz), angles in 0.0005 deg, each step at most 4095 ticks and 262 deg, at
+/// most 50 waypoints per axis after the start angle. [`WireGrid::default`] is that encoding;
+/// another grid (coarser, for experiments) plans on it but cannot be uploaded
+/// ([`crate::RobotTrajectory::to_upload`] checks the protocol's own grid).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WireGrid {
     /// Tick length, s.
@@ -89,14 +94,15 @@ pub struct WireGrid {
 }
 
 impl Default for WireGrid {
+    /// The protocol's trajectory encoding.
     fn default() -> Self {
+        let units_per_deg = f64::from(units::ANGLE_UNITS_PER_DEG);
         Self {
-            tick_s: 0.0005,
-            angle_unit_deg: 0.0005,
-            max_step_ticks: 4095,
-            // 2^19 - 1 units of 0.0005 deg.
-            max_step_angle_deg: 262.1435,
-            max_waypoints_per_axis: 50,
+            tick_s: 1.0 / f64::from(units::TICKS_PER_SECOND),
+            angle_unit_deg: 1.0 / units_per_deg,
+            max_step_ticks: trajectory::MAX_STEP_TICKS,
+            max_step_angle_deg: f64::from(trajectory::MAX_STEP_ANGLE) / units_per_deg,
+            max_waypoints_per_axis: trajectory::MAX_WAYPOINTS_PER_AXIS,
         }
     }
 }
@@ -138,5 +144,26 @@ impl WireGrid {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The grid is the protocol's encoding, to the bit (the literals the planner used before
+    /// it read them from the protocol).
+    #[test]
+    fn default_grid_is_the_protocol_encoding() {
+        let g = WireGrid::default();
+        assert_eq!(g.tick_s.to_bits(), 0.0005_f64.to_bits());
+        assert_eq!(g.angle_unit_deg.to_bits(), 0.0005_f64.to_bits());
+        assert_eq!(g.max_step_angle_deg.to_bits(), 262.1435_f64.to_bits());
+        assert_eq!((g.max_step_ticks, g.max_waypoints_per_axis), (4095, 50));
+        assert_eq!(
+            tessera_protocol::JointAngle::from_deg(g.angle_unit_deg).raw(),
+            1
+        );
+        assert_eq!(tessera_protocol::Ticks::from_secs(g.tick_s).0, 1);
     }
 }

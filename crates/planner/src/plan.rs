@@ -13,6 +13,9 @@
 use serde::{Deserialize, Serialize};
 use tessera_geometry::JointAngles;
 
+use tessera_protocol::trajectory::{self as wire, TrajectoryUpload};
+use tessera_protocol::{JointAngle, Ticks};
+
 use crate::error::PlanError;
 use crate::limits::WireGrid;
 
@@ -86,6 +89,69 @@ impl RobotTrajectory {
     pub fn end(&self) -> JointAngles {
         JointAngles::new(self.alpha.end_deg(), self.beta.end_deg())
     }
+
+    /// Whether either axis has a waypoint (a robot that holds has none).
+    pub fn moves(&self) -> bool {
+        !self.alpha.waypoints.is_empty() || !self.beta.waypoints.is_empty()
+    }
+
+    /// The protocol's upload of this trajectory into trajectory `slot`: the encoding of
+    /// [`tessera_protocol::trajectory`], on the protocol's own grid ([`WireGrid::default`]).
+    /// Fails if a time or angle is off that grid or the encoding refuses the trajectory.
+    pub fn to_upload(&self, slot: u8) -> Result<TrajectoryUpload, PlanError> {
+        let grid = WireGrid::default();
+        let (a, b) = (
+            wire_axis(&self.alpha, self.robot, &grid)?,
+            wire_axis(&self.beta, self.robot, &grid)?,
+        );
+        let points = |w: &WireAxis| -> Vec<wire::Waypoint> {
+            w.waypoints
+                .iter()
+                .map(|&(t, u)| wire::Waypoint {
+                    t: Ticks(t),
+                    angle: JointAngle(u),
+                })
+                .collect()
+        };
+        TrajectoryUpload::new(
+            slot,
+            JointAngle(a.start_units),
+            &points(&a),
+            JointAngle(b.start_units),
+            &points(&b),
+        )
+        .map_err(|e| PlanError::Encoding {
+            robot: self.robot,
+            message: e.to_string(),
+        })
+    }
+}
+
+/// One axis in wire integers on `grid`; fails if a value is not on it or does not fit.
+fn wire_axis(a: &AxisTrajectory, robot: usize, grid: &WireGrid) -> Result<WireAxis, PlanError> {
+    let off_grid = |message: String| PlanError::Encoding { robot, message };
+    let units = |deg: f64| -> Result<i32, PlanError> {
+        let u = deg / grid.angle_unit_deg;
+        if (u - u.round()).abs() > 1e-6 || u.abs() > f64::from(i32::MAX) {
+            return Err(off_grid(format!("angle {deg} deg is not on the wire grid")));
+        }
+        Ok(u.round() as i32)
+    };
+    let ticks = |s: f64| -> Result<u32, PlanError> {
+        let u = s / grid.tick_s;
+        if (u - u.round()).abs() > 1e-6 || !(0.0..=f64::from(u32::MAX)).contains(&u) {
+            return Err(off_grid(format!("time {s} s is not a whole tick")));
+        }
+        Ok(u.round() as u32)
+    };
+    Ok(WireAxis {
+        start_units: units(a.start_deg)?,
+        waypoints: a
+            .waypoints
+            .iter()
+            .map(|w| Ok((ticks(w.time_s)?, units(w.angle_deg)?)))
+            .collect::<Result<_, PlanError>>()?,
+    })
 }
 
 /// A plan for every robot of a layout; `trajectories[i].robot == i`.
@@ -176,37 +242,14 @@ impl Plan {
     /// Wire integers of every robot's `(alpha, beta)`, for the protocol's trajectory upload.
     /// Fails if a value is not on the grid (quantize first) or does not fit.
     pub fn to_wire(&self, grid: &WireGrid) -> Result<Vec<(WireAxis, WireAxis)>, PlanError> {
-        let units = |deg: f64, robot: usize| -> Result<i32, PlanError> {
-            let u = deg / grid.angle_unit_deg;
-            if (u - u.round()).abs() > 1e-6 || u.abs() > f64::from(i32::MAX) {
-                return Err(PlanError::InvalidConfig(format!(
-                    "robot {robot}: angle {deg} deg is not on the wire grid"
-                )));
-            }
-            Ok(u.round() as i32)
-        };
-        let ticks = |s: f64, robot: usize| -> Result<u32, PlanError> {
-            let u = s / grid.tick_s;
-            if (u - u.round()).abs() > 1e-6 || !(0.0..=f64::from(u32::MAX)).contains(&u) {
-                return Err(PlanError::InvalidConfig(format!(
-                    "robot {robot}: time {s} s is not a whole tick"
-                )));
-            }
-            Ok(u.round() as u32)
-        };
-        let axis = |a: &AxisTrajectory, robot: usize| -> Result<WireAxis, PlanError> {
-            Ok(WireAxis {
-                start_units: units(a.start_deg, robot)?,
-                waypoints: a
-                    .waypoints
-                    .iter()
-                    .map(|w| Ok((ticks(w.time_s, robot)?, units(w.angle_deg, robot)?)))
-                    .collect::<Result<_, PlanError>>()?,
-            })
-        };
         self.trajectories
             .iter()
-            .map(|t| Ok((axis(&t.alpha, t.robot)?, axis(&t.beta, t.robot)?)))
+            .map(|t| {
+                Ok((
+                    wire_axis(&t.alpha, t.robot, grid)?,
+                    wire_axis(&t.beta, t.robot, grid)?,
+                ))
+            })
             .collect()
     }
 

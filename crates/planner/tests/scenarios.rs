@@ -223,7 +223,9 @@ fn many_seeds_never_collide() {
     for l in &layouts {
         let n = l.robots.len();
         for seed in 0..20u64 {
-            let disabled: Vec<bool> = (0..n).map(|i| (i as u64 * 7 + seed) % 53 == 0).collect();
+            let disabled: Vec<bool> = (0..n)
+                .map(|i| (i as u64 * 7 + seed).is_multiple_of(53))
+                .collect();
             let (s, out) = run(l, 500 + seed, disabled, &PlannerConfig::default());
             assert!(
                 out.stats.repairs <= 1,

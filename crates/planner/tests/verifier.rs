@@ -6,6 +6,7 @@ use tessera_planner::{
     AxisTrajectory, Finding, Obstacle, Plan, PlanRequest, PlannerConfig, RobotTrajectory,
     VerifyConfig, Waypoint, WireGrid, plan, random_configuration, random_targets, verify,
 };
+use tessera_protocol::trajectory::{EndOutcome, TrajectoryAssembler};
 
 fn module() -> Layout {
     Layout::module(InstrumentConfig::tessera()).unwrap()
@@ -177,6 +178,48 @@ fn planned_module_survives_wire_round_trip() {
         wire.iter()
             .all(|(a, b)| a.waypoints.len() <= 50 && b.waypoints.len() <= 50)
     );
+    // Every trajectory goes through the protocol's encoding and the node's assembler and comes
+    // back as the planner's waypoints, to the bit of the grid.
+    let mut moving = 0;
+    for t in out.plan.trajectories.iter().filter(|t| t.moves()) {
+        moving += 1;
+        let up = t.to_upload(7).unwrap();
+        let mut asm = TrajectoryAssembler::new();
+        asm.begin(up.begin()).unwrap();
+        for (i, p) in up.data() {
+            let w = |k: usize| u32::from_le_bytes([p[k], p[k + 1], p[k + 2], p[k + 3]]);
+            asm.data(i, [w(0), w(4)]).unwrap();
+        }
+        assert_eq!(asm.end(up.crc32()), EndOutcome::Complete);
+        assert!((up.begin().alpha_start.to_deg() - t.alpha.start_deg).abs() < 1e-12);
+        assert!((up.begin().beta_start.to_deg() - t.beta.start_deg).abs() < 1e-12);
+        for (axis, a) in [(0, &t.alpha), (1, &t.beta)] {
+            let back: Vec<(f64, f64)> = asm
+                .waypoints(axis)
+                .map(|w| (w.t.to_secs(), w.angle.to_deg()))
+                .collect();
+            let sent: Vec<(f64, f64)> = a
+                .waypoints
+                .iter()
+                .map(|w| (w.time_s, w.angle_deg))
+                .collect();
+            assert_eq!(back.len(), sent.len());
+            for (b, s) in back.iter().zip(&sent) {
+                assert!(
+                    (b.0 - s.0).abs() < 1e-12 && (b.1 - s.1).abs() < 1e-12,
+                    "{b:?} {s:?}"
+                );
+            }
+        }
+    }
+    assert!(moving > 50, "only {moving} robots move");
+    // Off the grid, the upload is refused with the robot named.
+    let mut off = out.plan.trajectories[0].clone();
+    off.alpha.start_deg += 0.0001;
+    assert!(matches!(
+        off.to_upload(0),
+        Err(tessera_planner::PlanError::Encoding { robot: 0, .. })
+    ));
     assert!(
         verify(
             &l,
