@@ -5,7 +5,7 @@ use tessera_geometry::JointAngles;
 
 use crate::error::PlanError;
 use crate::limits::{MotionLimits, WireGrid};
-use crate::plan::Plan;
+use crate::trajectory::Plan;
 
 /// What to plan: where every robot is and where it should go.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -19,7 +19,7 @@
 //!
 //! Output: a [`Plan`], per robot and axis a start angle and up to 50 `(time_s, angle_deg)`
 //! [`Waypoint`]s, **piecewise linear between waypoints** (the firmware's interpolation; see
-//! [`plan`](mod@plan)), already on the wire grid (0.5 ms, 0.0005 deg); [`Plan::quantize`] and
+//! [`trajectory`]), already on the wire grid (0.5 ms, 0.0005 deg); [`Plan::quantize`] and
 //! [`Plan::to_wire`] for other plans. Speed and acceleration limits are [`AxisLimits`]
 //! (defaults and their basis documented there).
 //!
@@ -96,25 +96,14 @@
 //! Targets for tests and benchmarks: [`random_targets`], [`random_configuration`]; files:
 //! [`read_targets_csv`], [`read_poses_csv`]. Pictures: [`plan_svg`].
 
-mod collide;
-mod compact;
 pub mod config;
 pub mod error;
-mod fold;
-mod glue;
-mod late;
 pub mod limits;
 mod motion;
-mod park;
-pub mod plan;
-pub mod plan_file;
-mod planner;
-mod retract;
-mod sim;
-pub mod svg;
+mod plan;
 pub mod targets;
+pub mod trajectory;
 pub mod verify;
-mod via_fold;
 
 pub use config::{
     BlockReason, FoldPolicy, PhaseEngine, PlanOutcome, PlanRequest, PlanStats, PlannerConfig,
@@ -122,14 +111,14 @@ pub use config::{
 };
 pub use error::{InputError, PlanError};
 pub use limits::{AxisLimits, MotionLimits, WireGrid};
-pub use plan::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireAxis};
-pub use plan_file::{PLAN_FORMAT, PlanFile, PlanIdentity, calibration_id};
-pub use planner::plan;
-pub use svg::plan_svg;
+pub use plan::plan;
 pub use targets::{
     TargetSet, benchmark_request, random_configuration, random_targets, read_poses_csv,
     read_targets_csv,
 };
+pub use trajectory::file::{PLAN_FORMAT, PlanFile, PlanIdentity, calibration_id};
+pub use trajectory::svg::plan_svg;
+pub use trajectory::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireAxis};
 pub use verify::{
     Contact, Finding, Obstacle, VerificationReport, VerifyConfig, count_on_target, verify,
 };

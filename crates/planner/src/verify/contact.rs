@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use tessera_geometry::{Capsule, Disk, JointAngles, Layout, RobotCalibration, beta_capsule};
 
 use super::{Contact, Obstacle};
-use crate::plan::{AxisTrajectory, Plan, RobotTrajectory};
+use crate::trajectory::{AxisTrajectory, Plan, RobotTrajectory};
 
 /// Time resolution of the bisection, s.
 pub const RESOLUTION_S: f64 = 2e-6;
@@ -298,7 +298,7 @@ pub(super) fn check_all(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::Waypoint;
+    use crate::trajectory::Waypoint;
 
     #[test]
     fn interpolation_contract() {

@@ -4,7 +4,7 @@ use tessera_geometry::{JointAngles, Layout};
 
 use super::{Axis, Finding, VerifyConfig};
 use crate::limits::AxisLimits;
-use crate::plan::{AxisTrajectory, RobotTrajectory};
+use crate::trajectory::{AxisTrajectory, RobotTrajectory};
 
 /// Relative slack on limits (floating-point only; plans are built well inside the limits).
 const REL: f64 = 1e-9;

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use tessera_geometry::{JointAngles, Layout};
 
 use crate::limits::{MotionLimits, WireGrid};
-use crate::plan::{AxisTrajectory, Plan};
+use crate::trajectory::{AxisTrajectory, Plan};
 
 /// Verifier settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -14,10 +14,10 @@
 use rayon::prelude::*;
 use tessera_geometry::JointAngles;
 
-use crate::collide::{Mover, first_contact, first_contact_disk};
-use crate::fold::{Ctx, FoldMode};
-use crate::glue::{Timeline, glue, pause_ticks, waypoints};
+use crate::motion::collide::{Mover, first_contact, first_contact_disk};
 use crate::motion::{AxisPath, Motion};
+use crate::plan::fold::{Ctx, FoldMode};
+use crate::plan::glue::{Timeline, glue, pause_ticks, waypoints};
 
 /// Later starts of phase B tried after the earliest, ticks after it (0.1 s to 3.2 s).
 const TRIES: [u32; 6] = [200, 400, 800, 1600, 3200, 6400];

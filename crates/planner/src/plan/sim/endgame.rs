@@ -12,14 +12,14 @@
 //! (built around everything standing where it stands, [`super::field`]): up to
 //! `MAX_PATH_LEGS` ([`route`]) legs, each to the farthest point down the field that a clear leg reaches
 //! (ramped, or a slow straight line in joint space that keeps to a narrow corridor). Late
-//! moves to targets ([`crate::late`]) use the same search with the target as an exact goal.
+//! moves to targets ([`crate::plan::late`]) use the same search with the target as an exact goal.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
 
-use crate::collide::{Mover, first_contact, first_contact_disk, first_contact_fixed};
+use crate::motion::collide::{Mover, first_contact, first_contact_disk, first_contact_fixed};
 use crate::motion::{AxisPath, Motion, Route, build_move};
-use crate::retract::{PhaseInput, PhaseResult};
+use crate::plan::retract::{PhaseInput, PhaseResult};
 use tessera_geometry::{JointAngles, Neighbours};
 
 /// Moves aside the search may make before every robot of the cluster has folded.

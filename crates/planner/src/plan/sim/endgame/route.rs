@@ -5,7 +5,7 @@ use tessera_geometry::{Capsule, Disk, JointAngles};
 
 use super::Search;
 use crate::motion::{Motion, Route};
-use crate::sim::field::{CELL_DEG, Field, FieldSpec};
+use crate::plan::sim::field::{CELL_DEG, Field, FieldSpec};
 
 /// Most legs of a move along a robot's navigation field (when no single leg reaches a fold).
 const MAX_PATH_LEGS: usize = 4;

@@ -7,18 +7,18 @@
 //! After the first pass: with the simulation engine, robots that fell short in one phase try
 //! again with the waypoints the other phase left them; robots that cannot retract stay where
 //! they stopped; robots that cannot extend park; the phase-B starting poses are made to agree
-//! ([`crate::park`]) and phase B is re-planned around every robot that changed.
+//! ([`crate::plan::park`]) and phase B is re-planned around every robot that changed.
 
 use tessera_geometry::JointAngles;
 
-use crate::compact::{compact, serial};
 use crate::config::{BlockReason, RobotStatus};
-use crate::fold::{Ctx, FoldMode, escapes, fold_at, fold_setup};
-use crate::glue::{Timeline, glue, middle_conflicts, middle_turns, waypoints};
-use crate::late::reach_late;
 use crate::motion::Motion;
-use crate::park::{Poses, region, settle};
-use crate::retract::{PhaseInput, PhaseResult};
+use crate::plan::compact::{compact, serial};
+use crate::plan::fold::{Ctx, FoldMode, escapes, fold_at, fold_setup};
+use crate::plan::glue::{Timeline, glue, middle_conflicts, middle_turns, waypoints};
+use crate::plan::late::reach_late;
+use crate::plan::park::{Poses, region, settle};
+use crate::plan::retract::{PhaseInput, PhaseResult};
 
 /// Local phase-B re-plans before giving up on the robots still changing.
 const MAX_REPLANS: usize = 12;

@@ -9,7 +9,7 @@ use super::track::{
     Commit, Track, Units, deg, track_clear_of_capsule, track_clear_of_disk, tracks_clear,
 };
 use super::{MIN_RUN_STEPS, Request, Role, Sim};
-use crate::collide::{Mover, first_contact};
+use crate::motion::collide::{Mover, first_contact};
 use crate::motion::{AxisPath, Motion};
 
 /// Cost of alpha away from the preferred fold alpha relative to beta's distance to the fold

@@ -1,20 +1,29 @@
 //! The planner's entry point: validation, the direct plan, the via-fold plan and the
 //! verifier gate.
 
+mod compact;
+pub(crate) mod fold;
+mod glue;
+mod late;
+mod park;
+pub(crate) mod retract;
+pub(crate) mod sim;
+mod via_fold;
+
 use std::time::Instant;
 
 use tessera_geometry::{Disk, JointAngles, Layout};
 
-use crate::collide::{Body, Mover, first_contact, first_contact_disk};
 use crate::config::{
     BlockReason, PlanOutcome, PlanRequest, PlanStats, PlannerConfig, RobotStatus, Strategy,
 };
 use crate::error::PlanError;
-use crate::fold::{Ctx, fold_setup};
+use crate::motion::collide::{Body, Mover, first_contact, first_contact_disk};
 use crate::motion::{Motion, Route, build_move};
-use crate::plan::Plan;
+use crate::plan::fold::{Ctx, fold_setup};
+use crate::plan::via_fold::{Unsettled, plan_via_fold};
+use crate::trajectory::Plan;
 use crate::verify::{VerifyConfig, verify};
-use crate::via_fold::{Unsettled, plan_via_fold};
 
 /// Plan collision-free trajectories from `req.current` to `req.targets`.
 ///

@@ -1,5 +1,5 @@
 //! One retraction phase as a stepwise simulation: the engine for dense instruments such as
-//! SDSS-V, where the priority schedule of [`crate::retract`] (one ramped move per robot with
+//! SDSS-V, where the priority schedule of [`crate::plan::retract`] (one ramped move per robot with
 //! a start delay) leaves cycles of robots waiting for each other.
 //!
 //! Every robot starts at rest at its start pose; time advances in steps of `T` (25 ms for the
@@ -30,7 +30,7 @@
 //! Robots still short of their goal at the horizon brake and stop where they are (always
 //! safe); the end game ([`endgame`]) then tries to untie them once everything else is at rest.
 //! Phase B is the same simulation run from the targets and played backwards by the caller
-//! ([`crate::via_fold`]), as SDSS-V's kaiju plans from the folded lattice in reverse.
+//! ([`crate::plan::via_fold`]), as SDSS-V's kaiju plans from the folded lattice in reverse.
 
 mod choice;
 mod endgame;
@@ -41,10 +41,10 @@ pub(crate) use endgame::{groups_of, resolve, untangle};
 
 use tessera_geometry::{Capsule, JointAngles};
 
-use crate::collide::{Mover, first_contact};
 use crate::limits::{MotionLimits, WireGrid};
+use crate::motion::collide::{Mover, first_contact};
 use crate::motion::{AxisPath, Motion};
-use crate::retract::{PhaseInput, PhaseResult};
+use crate::plan::retract::{PhaseInput, PhaseResult};
 use field::Field;
 use track::{Commit, Track, Units, deg};
 

@@ -4,9 +4,9 @@
 
 use tessera_geometry::JointAngles;
 
-use crate::collide::{Mover, first_contact_disk, first_contact_fixed};
-use crate::fold::Ctx;
+use crate::motion::collide::{Mover, first_contact_disk, first_contact_fixed};
 use crate::motion::{AxisPath, Motion, Route, build_move};
+use crate::plan::fold::Ctx;
 
 /// Phase boundaries in ticks: phase A ends, the middle turn ends, phase B's span.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -21,8 +21,8 @@ use std::collections::BinaryHeap;
 
 use tessera_geometry::{Disk, JointAngles, JointRanges, Neighbours};
 
-use crate::collide::{Body, Mover, first_contact, first_contact_disk, first_contact_fixed};
 use crate::limits::{MotionLimits, WireGrid};
+use crate::motion::collide::{Body, Mover, first_contact, first_contact_disk, first_contact_fixed};
 use crate::motion::{Motion, Route, build_move};
 
 /// Everything a phase needs.

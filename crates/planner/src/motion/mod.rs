@@ -3,10 +3,12 @@
 //!
 //! Everything here is internal to the planner; the verifier has its own interpolation.
 
+pub(crate) mod collide;
+
 use tessera_geometry::JointAngles;
 
 use crate::limits::{AxisLimits, WireGrid};
-use crate::plan::{AxisTrajectory, RobotTrajectory, Waypoint};
+use crate::trajectory::{AxisTrajectory, RobotTrajectory, Waypoint};
 
 /// Derating applied to the limits when building profiles, so that rounding angles to the wire
 /// grid can never push a profile over a limit (the verifier checks the exact limits).

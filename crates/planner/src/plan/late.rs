@@ -1,16 +1,16 @@
 //! A last chance for robots that lost their target (they could not extend to it during
 //! phase B, or could not retract and stopped on the way): once the whole plan is over and
 //! every robot stands still, a group of them is taken to their targets by the end-game search
-//! ([`crate::sim::untangle`]: one robot at a time, ramped legs, moving aside where needed),
+//! ([`crate::plan::sim::untangle`]: one robot at a time, ramped legs, moving aside where needed),
 //! checked continuously against everything standing still. It costs time only when used.
 
 use tessera_geometry::JointAngles;
 
 use crate::config::{BlockReason, RobotStatus};
-use crate::fold::Ctx;
-use crate::glue::pause_ticks;
 use crate::motion::Motion;
-use crate::sim::{groups_of, untangle};
+use crate::plan::fold::Ctx;
+use crate::plan::glue::pause_ticks;
+use crate::plan::sim::{groups_of, untangle};
 
 /// Extend `motions` so that robots that lost their target reach it after the plan, where the
 /// search finds a way; their status becomes `Reached`. Returns how many did.

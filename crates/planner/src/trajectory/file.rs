@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use tessera_geometry::{JointAngles, Layout};
 
 use crate::error::PlanError;
-use crate::plan::Plan;
+use crate::trajectory::Plan;
 
 /// The plan file format written by this version ([`PlanFile::to_json`]).
 pub const PLAN_FORMAT: u32 = 1;

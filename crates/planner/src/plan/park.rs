@@ -4,8 +4,8 @@
 use tessera_geometry::{JointAngles, Neighbours, wrap_alpha_into};
 
 use crate::config::{BlockReason, RobotStatus};
-use crate::fold::{Ctx, fold_at};
-use crate::via_fold::Unsettled;
+use crate::plan::fold::{Ctx, fold_at};
+use crate::plan::via_fold::Unsettled;
 
 /// Where each robot stands while phase B is planned.
 pub(crate) struct Poses {

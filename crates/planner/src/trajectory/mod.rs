@@ -10,6 +10,9 @@
 //! ticks, angles whole 0.0005 deg units); [`Plan::quantize`] puts any plan there and
 //! [`Plan::to_wire`] gives the integers.
 
+pub mod file;
+pub mod svg;
+
 use serde::{Deserialize, Serialize};
 use tessera_geometry::JointAngles;
 

@@ -2,7 +2,7 @@
 
 use tessera_geometry::{JointAngles, Layout, SvgDoc};
 
-use crate::plan::{AxisTrajectory, Plan};
+use crate::trajectory::{AxisTrajectory, Plan};
 
 fn at(a: &AxisTrajectory, t: f64) -> f64 {
     let mut prev = (0.0, a.start_deg);

@@ -14,7 +14,7 @@ use std::collections::BinaryHeap;
 
 use tessera_geometry::{Capsule, Disk, JointAngles, JointRanges, Point2};
 
-use crate::collide::Body;
+use crate::motion::collide::Body;
 
 /// Grid spacing of the simulation's fields, deg (both axes; adjusted so the range ends are
 /// grid lines).

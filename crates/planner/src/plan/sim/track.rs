@@ -14,7 +14,7 @@
 
 use tessera_geometry::{Capsule, Disk, JointAngles};
 
-use crate::collide::Body;
+use crate::motion::collide::Body;
 
 /// Most steps in a commitment: the chosen step, braking from the top velocity level (at most
 /// 12, as the planner's ramps), and a spare.

@@ -2,12 +2,12 @@
 
 use tessera_geometry::{Disk, JointAngles, Layout, Neighbours, wrap_alpha_into};
 
-use crate::collide::Body;
 use crate::config::{FoldPolicy, PhaseEngine, PlannerConfig};
 use crate::error::PlanError;
 use crate::motion::Motion;
-use crate::retract::{PhaseInput, PhaseResult, run};
-use crate::sim::{self, SimParams};
+use crate::motion::collide::Body;
+use crate::plan::retract::{PhaseInput, PhaseResult, run};
+use crate::plan::sim::{self, SimParams};
 
 /// Waypoints per axis (alpha, beta) an even split between the phases leaves for the middle
 /// turn and the rests around it, before the phases' real use is known: the turn is one alpha
