@@ -67,7 +67,7 @@
 //!      everything else is at rest (the end game; a robot no single move folds follows its
 //!      navigation field in up to 4 legs); the neighbourhood of robots still short is then
 //!      simulated again under variants of the right-of-way rules
-//!      ([`PlannerConfig::sim_runs`]); module `sim` has the details.
+//!      ([`PlannerConfig::sim_runs`]); module `plan::sim` has the details.
 //!
 //!    Collision tests are continuous in time (conservative advancement, or the simulation's
 //!    boundary values plus Lipschitz bound, with a 5 um margin beyond the shapes).
