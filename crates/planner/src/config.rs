@@ -105,6 +105,18 @@ pub struct PlannerConfig {
     /// short, so it costs little when there are few.
     #[serde(default = "default_sim_runs")]
     pub sim_runs: usize,
+    /// A target within this of the robot's current pose on both axes, deg, is where the robot
+    /// stands: it does not move, and counts as on target. Default 0.001 deg (2 wire units,
+    /// 0.4 um at SDSS-V's 22.4 mm reach), the tolerance of [`crate::count_on_target`] in the
+    /// CLI and the tests. It absorbs the inverse kinematics' error at the inner edge of the
+    /// patrol disk (a fully folded robot, where beta is ill-conditioned: SDSS-V's folded
+    /// robots solve their own fibre position 0.0003-0.001 deg off).
+    #[serde(default = "default_on_target_deg")]
+    pub on_target_deg: f64,
+}
+
+fn default_on_target_deg() -> f64 {
+    0.001
 }
 
 fn default_sim_runs() -> usize {
@@ -130,6 +142,7 @@ impl Default for PlannerConfig {
             engine: PhaseEngine::Auto,
             sim_horizon_s: 6.0,
             sim_runs: default_sim_runs(),
+            on_target_deg: default_on_target_deg(),
         }
     }
 }
@@ -157,6 +170,12 @@ impl PlannerConfig {
             return Err(PlanError::InvalidConfig(format!(
                 "sim_horizon_s {} must be in (0, 60]",
                 self.sim_horizon_s
+            )));
+        }
+        if !(self.on_target_deg.is_finite() && (0.0..=0.1).contains(&self.on_target_deg)) {
+            return Err(PlanError::InvalidConfig(format!(
+                "on_target_deg {} must be in [0, 0.1]",
+                self.on_target_deg
             )));
         }
         if self.sim_runs > 64 {
@@ -237,6 +256,10 @@ pub struct PlanStats {
     pub repairs: usize,
     /// Whether the plan is direct (no fold).
     pub direct: bool,
+    /// A local plan (most robots stood still or moved straight): the robots it planned via
+    /// the fold around the conflicts. `None` for a direct or whole-plane plan.
+    #[serde(default)]
+    pub local_robots: Option<usize>,
 }
 
 /// The plan with what happened to every robot.

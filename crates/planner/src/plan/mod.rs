@@ -5,6 +5,7 @@ mod compact;
 pub(crate) mod fold;
 mod glue;
 mod late;
+mod local;
 mod park;
 pub(crate) mod retract;
 pub(crate) mod sim;
@@ -82,42 +83,19 @@ pub fn plan(
                 }
             })
             .collect();
-        let motions = match direct_if_wanted(&ctx, &current, &targets, &frozen) {
-            Some(m) => {
-                stats.direct = true;
-                m
+        let plan = match moves_of(&ctx, &current, &targets, &frozen, &mut status, &mut stats) {
+            Step::Plan(p) => p,
+            Step::Hold(robots) if !robots.is_empty() && repairs < cfg.max_repairs => {
+                repairs += 1;
+                for r in robots {
+                    frozen[r] = true;
+                }
+                continue;
             }
-            None => {
-                let f = match plan_via_fold(&ctx, &current, &targets, &frozen, &mut status) {
-                    Ok(f) => f,
-                    Err(Unsettled(robots)) if !robots.is_empty() && repairs < cfg.max_repairs => {
-                        repairs += 1;
-                        for r in robots {
-                            frozen[r] = true;
-                        }
-                        continue;
-                    }
-                    Err(_) => {
-                        fold_setup(&ctx)?;
-                        return Ok(held(&current, &req.disabled, stats, repairs + 1, t0));
-                    }
-                };
-                stats.direct = false;
-                stats.retract_s = cfg.grid.seconds(f.retract_ticks);
-                stats.deadlock_robots = f.deadlock_robots;
-                stats.replans = f.replans;
-                stats.untangled_robots = f.untangled_robots;
-                stats.late_robots = f.late_robots;
-                stats.simulated = f.simulated;
-                f.motions
+            Step::Hold(_) => {
+                fold_setup(&ctx)?;
+                return Ok(held(&current, &req.disabled, stats, repairs + 1, t0));
             }
-        };
-        let plan = Plan {
-            trajectories: motions
-                .iter()
-                .enumerate()
-                .map(|(i, m)| m.to_trajectory(i, &cfg.grid))
-                .collect(),
         };
         if !cfg.verify {
             return Ok(finish(plan, status, stats, t0));
@@ -137,6 +115,82 @@ pub fn plan(
             frozen[r] = true;
         }
     }
+}
+
+/// What one planning pass gives.
+enum Step {
+    /// A plan (still to be verified).
+    Plan(Plan),
+    /// Robots that kept failing: hold them and plan again (none: hold everyone).
+    Hold(Vec<usize>),
+}
+
+/// One planning pass: the direct plan if wanted and clear, else the local plan if it brings
+/// every planned robot to its goal, else the whole plane via the fold (or the local plan, if
+/// that reaches as many).
+fn moves_of(
+    ctx: &Ctx<'_>,
+    current: &[JointAngles],
+    targets: &[Option<JointAngles>],
+    frozen: &[bool],
+    status: &mut [RobotStatus],
+    stats: &mut PlanStats,
+) -> Step {
+    let grid = &ctx.cfg.grid;
+    if let Some(m) = direct_if_wanted(ctx, current, targets, frozen) {
+        stats.direct = true;
+        stats.local_robots = None;
+        return Step::Plan(plan_of(&m, grid));
+    }
+    let partial = match local::plan_local(ctx, current, targets, frozen, status) {
+        Some(l) if l.complete => return Step::Plan(use_local(l, status, stats)),
+        l => l,
+    };
+    let f = match plan_via_fold(ctx, current, targets, frozen, status) {
+        Ok(f) => f,
+        Err(Unsettled(robots)) => return Step::Hold(robots),
+    };
+    if let Some(l) = partial.filter(|l| l.reached() >= local::count_reached(status)) {
+        // A part that left robots short is still the better plan when the whole plane does
+        // no better.
+        return Step::Plan(use_local(l, status, stats));
+    }
+    stats.direct = false;
+    stats.local_robots = None;
+    stats.retract_s = grid.seconds(f.retract_ticks);
+    stats.deadlock_robots = f.deadlock_robots;
+    stats.replans = f.replans;
+    stats.untangled_robots = f.untangled_robots;
+    stats.late_robots = f.late_robots;
+    stats.simulated = f.simulated;
+    Step::Plan(plan_of(&f.motions, grid))
+}
+
+/// The plan of every robot's motion.
+fn plan_of(motions: &[Motion], grid: &crate::limits::WireGrid) -> Plan {
+    Plan {
+        trajectories: motions
+            .iter()
+            .enumerate()
+            .map(|(i, m)| m.to_trajectory(i, grid))
+            .collect(),
+    }
+}
+
+/// Takes the local plan's statuses and figures; returns its plan.
+fn use_local(l: local::LocalPlan, status: &mut [RobotStatus], stats: &mut PlanStats) -> Plan {
+    status.clone_from_slice(&l.status);
+    stats.direct = false;
+    stats.local_robots = Some(l.part_robots);
+    if let Some(s) = l.part_stats {
+        stats.retract_s = s.retract_s;
+        stats.deadlock_robots = s.deadlock_robots;
+        stats.replans = s.replans;
+        stats.untangled_robots = s.untangled_robots;
+        stats.late_robots = s.late_robots;
+        stats.simulated = s.simulated;
+    }
+    l.plan
 }
 
 /// The always-safe plan: nobody moves.
@@ -208,9 +262,15 @@ fn validate(layout: &Layout, req: &PlanRequest, cfg: &PlannerConfig) -> Result<P
     let current = (0..n)
         .map(|i| check(i, "current", req.current[i]))
         .collect::<Result<Vec<_>, _>>()?;
+    // A target next to where the robot stands is where it stands (`on_target_deg`).
+    let near = |a: f64, b: f64| (a - b).abs() <= cfg.on_target_deg + 0.25 * tol;
     let targets = (0..n)
         .map(|i| match req.targets[i] {
-            Some(t) if !req.disabled[i] => check(i, "target", t).map(Some),
+            Some(t) if !req.disabled[i] => check(i, "target", t).map(|t| {
+                let c = current[i];
+                let stands = near(t.alpha_deg, c.alpha_deg) && near(t.beta_deg, c.beta_deg);
+                Some(if stands { c } else { t })
+            }),
             _ => Ok(None),
         })
         .collect::<Result<Vec<_>, _>>()?;

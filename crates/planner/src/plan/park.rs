@@ -22,6 +22,8 @@ pub(crate) struct Poses {
     /// Robots that could not retract but may still reach their target from where phase A
     /// left them: phase B's goal is that pose, exactly.
     pub(crate) via: Vec<Option<JointAngles>>,
+    /// Robots whose target is where they stand: a target overlapping theirs gives way.
+    pub(crate) stands: Vec<bool>,
 }
 
 impl Poses {
@@ -108,7 +110,8 @@ pub(crate) fn clear_park(
 /// Make the phase-B starting poses (targets and parks) pairwise clear: a park that touches a
 /// neighbour moves to another alpha, or unfolds, if it can ([`clear_park`]); otherwise the
 /// target it touches gives way.
-/// A target touching a fixed robot, a fiducial or an earlier target gives way. Returns robots
+/// A target touching a fixed robot, a fiducial, or another target gives way: to a robot whose
+/// target is where it stands, else the higher robot index. Returns robots
 /// whose pose changed, or the parks that fit nowhere (they must hold their current pose, which
 /// needs a fresh plan).
 pub(crate) fn settle(
@@ -118,11 +121,12 @@ pub(crate) fn settle(
     status: &mut [RobotStatus],
     fallback: Option<&[JointAngles]>,
 ) -> Result<Vec<usize>, Unsettled> {
-    let (park, fixed_pose, bstart, folded_only) = (
+    let (park, fixed_pose, bstart, folded_only, stands) = (
         &mut poses.park,
         &poses.fixed,
         &mut poses.bstart,
         &poses.folded_only,
+        &poses.stands,
     );
     let n = bstart.len();
     let mut changed = Vec::new();
@@ -157,6 +161,12 @@ pub(crate) fn settle(
                 }
                 (None, Some(j)) if park[i] && !park[j] => (i, BlockReason::TargetBlocksPark(j)),
                 (None, Some(j)) if park[j] && !park[i] => (j, BlockReason::TargetBlocksPark(i)),
+                (None, Some(j)) if stands[j] && !stands[i] => {
+                    (i, BlockReason::TargetOverlapsTarget(j))
+                }
+                (None, Some(j)) if stands[i] && !stands[j] => {
+                    (j, BlockReason::TargetOverlapsTarget(i))
+                }
                 (None, Some(j)) => (i.max(j), BlockReason::TargetOverlapsTarget(i.min(j))),
                 (None, None) => continue,
             };

@@ -88,6 +88,7 @@ pub(crate) fn plan_via_fold(
         forced: vec![None; n],
         folded_only: vec![false; n],
         via: vec![None; n],
+        stands: (0..n).map(|i| targets[i] == Some(current[i])).collect(),
     };
     settle(ctx, beta, &mut poses, status, None)?;
     let even = vec![ctx.even_budget(); n];
