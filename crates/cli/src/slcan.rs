@@ -14,7 +14,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
+use tessera_geometry::Layout;
 use tessera_host::Transport;
+use tessera_host::engine::EngineConfig;
 use tessera_host::sim::SimFocalPlane;
 use tessera_host::transport::candump::Recorder;
 use tessera_host::transport::slcan::emulator::{self, Dialect, Pty};
@@ -75,11 +77,13 @@ pub(crate) fn run(cmd: SlcanCmd) -> Result<()> {
 
 /// The served segment's transport (it holds its share of the simulated focal plane) and a
 /// description for the banner.
-fn open_segment(a: &ServeArgs) -> Result<(Box<dyn Transport>, String)> {
+fn open_segment(a: &ServeArgs) -> Result<(Box<dyn Transport>, String, String)> {
     let layout = a.bus.layout.build()?;
+    let mut state = String::new();
     let (world, mut transports): (&str, Vec<Box<dyn Transport>>) = match a.bus.bus.as_str() {
         "twin" => {
             let twin = TwinFocalPlane::new(&layout, &a.bus.twin_config())?;
+            state = power_up(&twin, &layout, a.bus.first_boot)?;
             let t = twin
                 .transports()
                 .into_iter()
@@ -117,11 +121,43 @@ fn open_segment(a: &ServeArgs) -> Result<(Box<dyn Transport>, String)> {
         layout.name,
         layout.robots.len()
     );
-    Ok((segment, what))
+    Ok((segment, what, state))
+}
+
+/// The twin's nodes boot without ids, as real boards do; a tool behind the adapter expects a
+/// focal plane the host has brought up, so first light (UID discovery, ids from the board-test
+/// record) runs before serving. `--first-boot` serves the nodes as they booted, for engineers
+/// who drive the UID search themselves; `--preassigned-ids` boots them with their ids.
+fn power_up(twin: &TwinFocalPlane, layout: &Layout, first_boot: bool) -> Result<String> {
+    if twin.preassigned_ids {
+        return Ok("nodes booted with their ids in the firmware (--preassigned-ids)".to_owned());
+    }
+    if first_boot {
+        return Ok(
+            "nodes booted without ids (--first-boot): they answer only the UID search \
+                   until the host assigns them"
+                .to_owned(),
+        );
+    }
+    let mut fp = twin.unassigned_focal_plane(layout.clone(), EngineConfig::default());
+    let fl = twin
+        .first_light(&mut fp)
+        .context("first light (UID discovery and node-id assignment) before serving")?;
+    let mut state = format!(
+        "first light: {} of {} nodes discovered by UID and given their ids, {:.2} s of bus time \
+         (--first-boot serves them unassigned)",
+        fl.assigned(),
+        layout.robots.len(),
+        fl.elapsed_s()
+    );
+    for p in fl.problems().iter().take(20) {
+        state.push_str(&format!("\n  problem: {p}"));
+    }
+    Ok(state)
 }
 
 fn serve(a: ServeArgs) -> Result<()> {
-    let (segment, what) = open_segment(&a)?;
+    let (segment, what, state) = open_segment(&a)?;
     let pty = Pty::open().context("opening a pseudo-terminal")?;
     if let Some(link) = &a.link {
         if link.symlink_metadata().is_ok() {
@@ -142,9 +178,12 @@ fn serve(a: ServeArgs) -> Result<()> {
         "slcan adapter ({dialect:?}) on {} serving {what}, 1 Mbit/s, virtual time at the wall clock",
         pty.path
     );
+    if !state.is_empty() {
+        println!("  {state}");
+    }
     println!("  python-can: can.Bus(interface=\"slcan\", channel=\"{device}\", bitrate=1000000)");
     println!("  slcand:     slcand -o -c -s8 {device} slcan0 && ip link set slcan0 up");
-    println!("  Tessera:    tessera fleet status --bus slcan:{device}");
+    println!("  Tessera:    tessera fleet --bus slcan:{device} status");
     println!("Ctrl-C stops.");
     // Runs until the process is stopped: the pty's tool side is held open, so tools may come
     // and go (each opens and closes the channel).
