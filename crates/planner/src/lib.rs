@@ -100,6 +100,7 @@ pub mod config;
 pub mod error;
 pub mod limits;
 mod motion;
+pub mod moves;
 pub mod part;
 mod plan;
 pub mod targets;

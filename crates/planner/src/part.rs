@@ -10,9 +10,10 @@
 
 use std::collections::BTreeSet;
 
-use tessera_geometry::{Layout, Neighbours};
+use tessera_geometry::{JointAngles, Layout, Neighbours};
 
 use crate::trajectory::{Plan, RobotTrajectory};
+use crate::verify::{Finding, VerifyConfig, new_findings, verify};
 
 /// Robots of a plane, as a layout of their own.
 #[derive(Debug, Clone)]
@@ -98,5 +99,109 @@ impl Part {
                 };
             }
         }
+    }
+
+    /// Verifies the part of `plan` (independent verifier) and returns the plane robots named
+    /// by a finding the plan causes ([`crate::verify::new_findings`]), ascending.
+    pub fn flagged(
+        &self,
+        plan: &Plan,
+        current: &[JointAngles],
+        disabled: &[bool],
+        cfg: &VerifyConfig,
+    ) -> Vec<usize> {
+        let (p, c, d) = (self.plan(plan), self.pick(current), self.pick(disabled));
+        let report = verify(&self.layout, &p, &c, &d, cfg);
+        let mut out: Vec<usize> = new_findings(&report, &self.layout, &p, &c)
+            .iter()
+            .flat_map(Finding::robots)
+            .filter_map(|i| self.robots.get(i).copied())
+            .collect();
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::{AxisTrajectory, Waypoint};
+    use tessera_geometry::InstrumentConfig;
+
+    #[test]
+    fn a_part_finds_the_contact_a_full_check_finds() {
+        let l = Layout::module(InstrumentConfig::tessera()).unwrap();
+        let nb = l.neighbours();
+        let n = l.robots.len();
+        let cur = vec![JointAngles::new(180.0, 180.0); n];
+        let mut plan = Plan::hold(&cur);
+        // Robot 30 unfolds towards its first neighbour until the arms overlap.
+        let (r, j) = (30, nb.robots[30][0]);
+        let cr = l.robots[r].calibration;
+        let towards = (l.robots[j].calibration.centre_mm - cr.centre_mm).angle_deg();
+        let a = (towards - cr.alpha_zero_deg).rem_euclid(360.0);
+        plan.trajectories[r] = RobotTrajectory {
+            robot: r,
+            alpha: AxisTrajectory {
+                start_deg: 180.0,
+                waypoints: vec![Waypoint {
+                    time_s: 2.0,
+                    angle_deg: a,
+                }],
+            },
+            beta: AxisTrajectory {
+                start_deg: 180.0,
+                waypoints: vec![
+                    Waypoint {
+                        time_s: 2.0,
+                        angle_deg: 180.0,
+                    },
+                    Waypoint {
+                        time_s: 4.0,
+                        angle_deg: 0.0,
+                    },
+                ],
+            },
+        };
+        // The neighbour reaches out towards robot 30 too.
+        let cj = l.robots[j].calibration;
+        let back = (towards + 180.0 - cj.alpha_zero_deg).rem_euclid(360.0);
+        let mut cur2 = cur.clone();
+        cur2[j] = JointAngles::new(back, 0.0);
+        plan.trajectories[j] = RobotTrajectory::hold(j, cur2[j]);
+        let lax = VerifyConfig {
+            limits: crate::limits::MotionLimits {
+                alpha: crate::limits::AxisLimits {
+                    max_speed_deg_s: 1e9,
+                    max_accel_deg_s2: 1e9,
+                    max_speed_step_deg_s: 1e9,
+                },
+                beta: crate::limits::AxisLimits {
+                    max_speed_deg_s: 1e9,
+                    max_accel_deg_s2: 1e9,
+                    max_speed_step_deg_s: 1e9,
+                },
+            },
+            grid: None,
+            clearance_mm: 0.0,
+        };
+        let disabled = vec![false; n];
+        let full = verify(&l, &plan, &cur2, &disabled, &lax);
+        let mut full_robots = full.robots_involved();
+        full_robots.sort_unstable();
+        assert!(
+            full_robots.contains(&r) && full_robots.contains(&j),
+            "{full_robots:?}"
+        );
+        let part = Part::around(&l, &nb, &[r]);
+        assert!(part.robots.len() < n);
+        assert_eq!(part.flagged(&plan, &cur2, &disabled, &lax), full_robots);
+        // A part around robots that did not change finds nothing.
+        let far = (0..n)
+            .find(|&x| x != r && !nb.robots[r].contains(&x) && !nb.robots[j].contains(&x) && x != j)
+            .unwrap();
+        let quiet = Part::around(&l, &nb, &[far]);
+        assert!(quiet.flagged(&plan, &cur2, &disabled, &lax).is_empty());
     }
 }

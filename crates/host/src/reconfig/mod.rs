@@ -27,11 +27,8 @@ mod execute;
 pub mod field;
 mod moves;
 mod observe;
-pub mod part;
-pub mod ramp;
 pub mod report;
 pub mod targets;
-pub mod wrap;
 
 use std::time::Instant;
 

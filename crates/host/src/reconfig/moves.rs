@@ -1,15 +1,14 @@
-//! The loop's decisions between images: who takes part, where each robot must go, and the
-//! correction moves (small ones as short verified trajectories, wraps across the alpha range
-//! end as planned moves).
+//! The loop's decisions between images: who takes part, where each robot must go, and which
+//! corrections to make (the planner makes and verifies their trajectories).
 
 use tessera_geometry::{JointAngles, Layout, Point2};
-use tessera_planner::{Plan, VerifyConfig};
+use tessera_planner::Plan;
+use tessera_planner::moves::{CorrectionRequest, correction_moves};
 
+use super::correct;
 use super::estimate::Estimator;
 use super::execute::Loop;
 use super::observe::Observation;
-use super::part::Part;
-use super::{correct, wrap};
 
 /// Joint travel above which a correction of a robot already within the tolerance is not
 /// worth its time, deg: 10 deg is ~0.1 s of motion, where a real correction is a fraction of
@@ -145,7 +144,7 @@ impl Loop<'_> {
                 Ok(j) if correct::is_wrap(self.current[r], j) => {
                     // A full turn is a planned move of seconds: take the short way to the range
                     // end instead when that lands well inside the tolerance.
-                    let short = wrap::clamped_at_range_end(model, self.current[r], j);
+                    let short = correct::clamped_at_range_end(model, self.current[r], j);
                     let miss_um = model.robots[r].calibration.forward(short).distance(t) * 1e3;
                     let wrap = may_wrap && miss_um > 0.5 * self.cfg.tolerance_um;
                     let to = if wrap { j } else { short };
@@ -162,186 +161,36 @@ impl Loop<'_> {
         out
     }
 
-    /// The plan of one correction iteration: small corrections as short verified trajectories
-    /// (robots the verifier flags hold), wraps across the alpha range end planned by the
-    /// planner with every other robot still, both merged and verified together. Also returns
+    /// The verified plan of one correction iteration ([`tessera_planner::moves`]): returns it,
     /// the robots whose correction the verifier held (they keep their pose this iteration) and
-    /// the number of wraps executed.
+    /// the number of wraps in it. Wraps no way could bring round are failures.
     pub(super) fn correction_moves(
         &mut self,
         model: &Layout,
         to: &[(usize, JointAngles)],
     ) -> (Plan, Vec<usize>, usize) {
         let disabled = self.disabled();
-        let (wraps, small): (Vec<_>, Vec<_>) = to
-            .iter()
-            .copied()
-            .partition(|(r, j)| correct::is_wrap(self.current[*r], *j));
-        let (plan, held) = correct::correction_plan_among(
+        let req = CorrectionRequest {
             model,
-            &self.nb,
-            &self.current,
-            &small,
-            &mut self.last_dir,
-            &disabled,
-            &self.cfg.correction,
-        );
-        let mut held = held;
-        if wraps.is_empty() {
-            return (plan, held, 0);
-        }
-        // Each wrap first as the robot's own shallow-fold turn with the fold overlapping the
-        // turn (~2.3 s), then half overlapping; those the verifier flags, or that no fold
-        // clears, go to the planner (~3.5 s); those it cannot bring round get a last try as
-        // fold, turn, unfold one after the other.
-        let (mut plan, direct, wraps) =
-            self.direct_wraps(model, plan, &wraps, &disabled, &[1.0, 0.5]);
-        if wraps.is_empty() {
-            return (plan, held, direct);
-        }
-        // Planned on the nominal layout the blind move was planned on (the learned offsets
-        // shift whole robots and can show contacts the real arms do not have, which the
-        // planner refuses to start from); the learned model if the nominal one has a contact.
-        let nominal = &self.fp.layout;
-        let wrap = wrap::wrap_plan_around(
-            nominal,
-            &self.nb,
-            &self.current,
-            &wraps,
-            &disabled,
-            &self.cfg.planner,
-        )
-        .or_else(|_| {
-            wrap::wrap_plan_around(
-                model,
-                &self.nb,
-                &self.current,
-                &wraps,
-                &disabled,
-                &self.cfg.planner,
-            )
-        });
-        let (wplan, blocked) = match wrap {
-            Ok(x) => x,
-            Err(e) => (
-                Plan::hold(&self.current),
-                wraps
-                    .iter()
-                    .map(|w| (w.0, format!("wrap across the alpha range end: {e}")))
-                    .collect(),
-            ),
+            nominal: &self.fp.layout,
+            neighbours: &self.nb,
+            current: &self.current,
+            moves: to,
+            disabled: &disabled,
         };
-        let blocked_wraps: Vec<(usize, JointAngles)> = wraps
-            .iter()
-            .filter(|w| blocked.iter().any(|b| b.0 == w.0))
-            .copied()
-            .collect();
-        let (p, sequential, still) =
-            self.direct_wraps(model, plan, &blocked_wraps, &disabled, &[0.0]);
-        plan = p;
-        for (r, why) in blocked {
-            if still.iter().any(|w| w.0 == r) {
-                self.fail(r, "correct", why);
-            }
+        let out = correction_moves(
+            &req,
+            &mut self.last_dir,
+            &self.cfg.correction,
+            &self.cfg.planner,
+        );
+        for (r, why) in out.blocked {
+            self.fail(r, "correct", why);
         }
-        let direct = direct + sequential;
-        let mut ok: Vec<usize> = wraps
-            .iter()
-            .map(|w| w.0)
-            .filter(|r| !self.failures.contains_key(r) && !blocked_wraps.iter().any(|b| b.0 == *r))
-            .collect();
-        // The wraps were planned around still neighbours; with the small corrections in, the
-        // verifier has the last word (a flagged wrap holds and is retried next iteration).
-        let vcfg = VerifyConfig::default();
-        let mut plan_has_wraps = false;
-        for _ in 0..3 {
-            if ok.is_empty() {
-                break;
-            }
-            let merged = wrap::merge_wraps(&plan, &wplan, &ok);
-            let involved = Part::around(model, &self.nb, &ok).flagged(
-                &merged,
-                &self.current,
-                &disabled,
-                &vcfg,
-            );
-            if !ok.iter().any(|r| involved.contains(r)) {
-                plan = merged;
-                plan_has_wraps = true;
-                break;
-            }
-            for r in ok.iter().filter(|r| involved.contains(r)) {
-                held.push(*r);
-            }
-            ok.retain(|r| !involved.contains(r));
-        }
-        for r in &held {
+        for r in &out.held {
             tracing::info!(robot = r, "correction held by the verifier");
         }
-        let wrapped = if plan_has_wraps { ok.len() } else { 0 };
-        (plan, held, direct + wrapped)
-    }
-
-    /// `plan` with the wraps that [`wrap::direct_wrap`] can make, with each of `overlaps` in
-    /// turn, and the verifier passes; returns it, their count, and the wraps left.
-    fn direct_wraps(
-        &self,
-        model: &Layout,
-        plan: Plan,
-        wraps: &[(usize, JointAngles)],
-        disabled: &[bool],
-        overlaps: &[f64],
-    ) -> (Plan, usize, Vec<(usize, JointAngles)>) {
-        if wraps.is_empty() {
-            return (plan, 0, Vec::new());
-        }
-        let nb = &self.nb;
-        let vcfg = VerifyConfig::default();
-        let mut merged = plan.clone();
-        let mut todo = wraps.to_vec();
-        let mut kept = 0;
-        for &overlap in overlaps {
-            let mut tried = Vec::new();
-            let mut rest = Vec::new();
-            for &(r, to) in &todo {
-                match wrap::direct_wrap(
-                    model,
-                    nb,
-                    &self.current,
-                    r,
-                    to,
-                    &self.cfg.correction,
-                    overlap,
-                ) {
-                    Some(t) => {
-                        merged.trajectories[r] = t;
-                        tried.push(r);
-                    }
-                    None => rest.push((r, to)),
-                }
-            }
-            let flagged = if tried.is_empty() {
-                Vec::new()
-            } else {
-                Part::around(model, nb, &tried).flagged(&merged, &self.current, disabled, &vcfg)
-            };
-            // A finding names both robots of a contact; the part holds the tried wraps and their
-            // neighbours, whose own pairs the small plan's verification already cleared, so
-            // every finding has a tried wrap in it. Those wraps go back to holding.
-            for &(r, to) in todo.iter().filter(|w| tried.contains(&w.0)) {
-                if flagged.contains(&r) {
-                    merged.trajectories[r] = plan.trajectories[r].clone();
-                    rest.push((r, to));
-                } else {
-                    kept += 1;
-                }
-            }
-            todo = rest;
-            if todo.is_empty() {
-                break;
-            }
-        }
-        (merged, kept, todo)
+        (out.plan, out.held, out.wraps)
     }
 
     /// Robots that failed since `before` no longer follow their commands: the estimator

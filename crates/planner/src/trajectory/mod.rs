@@ -93,6 +93,15 @@ impl RobotTrajectory {
         JointAngles::new(self.alpha.end_deg(), self.beta.end_deg())
     }
 
+    /// The trajectory on `grid` ([`Plan::quantize`]).
+    pub fn quantize(&self, grid: &WireGrid) -> RobotTrajectory {
+        RobotTrajectory {
+            robot: self.robot,
+            alpha: quantize_axis(&self.alpha, grid),
+            beta: quantize_axis(&self.beta, grid),
+        }
+    }
+
     /// Whether either axis has a waypoint (a robot that holds has none).
     pub fn moves(&self) -> bool {
         !self.alpha.waypoints.is_empty() || !self.beta.waypoints.is_empty()
@@ -127,6 +136,29 @@ impl RobotTrajectory {
             robot: self.robot,
             message: e.to_string(),
         })
+    }
+}
+
+/// `a` with every time rounded to the tick and every angle to the angle unit; waypoints that
+/// collapse onto the previous time are merged (the later angle is kept), and one at t = 0 is
+/// dropped.
+fn quantize_axis(a: &AxisTrajectory, grid: &WireGrid) -> AxisTrajectory {
+    let mut wps: Vec<Waypoint> = Vec::with_capacity(a.waypoints.len());
+    for w in &a.waypoints {
+        let t = grid.round_time(w.time_s);
+        let v = Waypoint {
+            time_s: t,
+            angle_deg: grid.round_angle(w.angle_deg),
+        };
+        match wps.last_mut() {
+            Some(last) if (last.time_s - t).abs() < 0.5 * grid.tick_s => *last = v,
+            _ if t < 0.5 * grid.tick_s => {}
+            _ => wps.push(v),
+        }
+    }
+    AxisTrajectory {
+        start_deg: grid.round_angle(a.start_deg),
+        waypoints: wps,
     }
 }
 
@@ -210,35 +242,8 @@ impl Plan {
     /// The plan with every time rounded to the tick and every angle to the angle unit. Waypoints
     /// that collapse onto the previous time are merged (the later angle is kept).
     pub fn quantize(&self, grid: &WireGrid) -> Plan {
-        let q = |a: &AxisTrajectory| {
-            let mut wps: Vec<Waypoint> = Vec::with_capacity(a.waypoints.len());
-            for w in &a.waypoints {
-                let t = grid.round_time(w.time_s);
-                let v = Waypoint {
-                    time_s: t,
-                    angle_deg: grid.round_angle(w.angle_deg),
-                };
-                match wps.last_mut() {
-                    Some(last) if (last.time_s - t).abs() < 0.5 * grid.tick_s => *last = v,
-                    _ if t < 0.5 * grid.tick_s => {}
-                    _ => wps.push(v),
-                }
-            }
-            AxisTrajectory {
-                start_deg: grid.round_angle(a.start_deg),
-                waypoints: wps,
-            }
-        };
         Plan {
-            trajectories: self
-                .trajectories
-                .iter()
-                .map(|t| RobotTrajectory {
-                    robot: t.robot,
-                    alpha: q(&t.alpha),
-                    beta: q(&t.beta),
-                })
-                .collect(),
+            trajectories: self.trajectories.iter().map(|t| t.quantize(grid)).collect(),
         }
     }
 

@@ -17,6 +17,9 @@
 
 pub mod contact;
 mod kinematic;
+mod tolerant;
+
+pub use tolerant::new_findings;
 
 use serde::{Deserialize, Serialize};
 use tessera_geometry::{JointAngles, Layout};

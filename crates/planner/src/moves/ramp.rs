@@ -1,14 +1,15 @@
-//! Ramped axis moves inside the planner's motion limits, for the loop's own trajectories
-//! (corrections and wraps across the alpha range end).
+//! Ramped axis moves inside the planner's motion limits, for the reconfiguration loop's
+//! moves (corrections and wraps across the alpha range end).
 //!
 //! Trajectories are piecewise linear in angle, so velocity is piecewise constant and a ramp
-//! is a staircase of speeds ([`tessera_planner::AxisLimits`]): every step at most
+//! is a staircase of speeds ([`AxisLimits`]): every step at most
 //! `max_speed_step_deg_s`, and each speed held at least `step / max_accel_deg_s2` so the
 //! staircase averages at most the acceleration limit. A move of `D` deg climbs as many stairs
 //! as it has room for, cruises, and climbs down symmetrically; a short one is a single
-//! segment below one step. The verifier checks the result ([`tessera_planner::verify()`]).
+//! segment below one step. The verifier checks the result ([`crate::verify()`]).
 
-use tessera_planner::{AxisLimits, Waypoint, WireGrid};
+use crate::limits::{AxisLimits, WireGrid};
+use crate::trajectory::Waypoint;
 
 /// Fraction of each limit the ramps use: the wire grid rounds every waypoint to 0.5 ms and
 /// 0.0005 deg, which moves a 30 ms segment's speed by up to ~2 %.

@@ -1,7 +1,7 @@
 //! Wraps across the alpha range end: a correction whose alpha target lies past an end of the
 //! [0, 360] deg range is a full turn the other way (the hard stop sits at the seam).
 //!
-//! The loop (`moves.rs`) tries, in order:
+//! [`super::correction_moves`] tries, in order:
 //!
 //! * [`direct_wrap`] with the fold overlapping the turn, then half overlapping: the robot's
 //!   own move with its neighbours still; beta folds only as far as the turn needs to clear the
@@ -15,10 +15,13 @@
 //! Whatever the way, the independent verifier checks the merged plan; a flagged wrap holds.
 
 use tessera_geometry::{Disk, JointAngles, Layout, Neighbours, Point2};
-use tessera_planner::{AxisTrajectory, Plan, RobotTrajectory, Waypoint, WireGrid};
 
 use super::correct::{CorrectionConfig, axis_move};
-use super::part::Part;
+use crate::config::{PlanRequest, PlannerConfig, RobotStatus};
+use crate::error::PlanError;
+use crate::limits::WireGrid;
+use crate::part::Part;
+use crate::trajectory::{AxisTrajectory, Plan, RobotTrajectory, Waypoint};
 
 /// Clearance kept beyond the exact shapes by [`direct_wrap`], mm: the neighbours' own small
 /// corrections in the same iteration (microns) and the verifier's exactness.
@@ -162,17 +165,6 @@ pub fn direct_wrap(
     })
 }
 
-/// The short-way alternative of a wrap: alpha stopped at the range end it would cross, beta as
-/// solved.
-pub fn clamped_at_range_end(layout: &Layout, from: JointAngles, to: JointAngles) -> JointAngles {
-    let r = &layout.instrument.joint_ranges;
-    let d = (to.alpha_deg - from.alpha_deg + 180.0).rem_euclid(360.0) - 180.0;
-    JointAngles::new(
-        (from.alpha_deg + d).clamp(r.alpha_min_deg, r.alpha_max_deg),
-        to.beta_deg,
-    )
-}
-
 /// [`wrap_plan`] on the part of the plane around the wraps ([`Part`]): the planner's cost is
 /// the few wrapping robots' and their neighbours', not the plane's. Same result shape: a plan
 /// for every robot of the plane (the others hold) and the robots it could not bring round.
@@ -182,8 +174,8 @@ pub fn wrap_plan_around(
     current: &[JointAngles],
     wraps: &[(usize, JointAngles)],
     disabled: &[bool],
-    cfg: &tessera_planner::PlannerConfig,
-) -> Result<(Plan, Vec<(usize, String)>), tessera_planner::PlanError> {
+    cfg: &PlannerConfig,
+) -> Result<(Plan, Vec<(usize, String)>), PlanError> {
     let robots: Vec<usize> = wraps.iter().map(|w| w.0).collect();
     let part = Part::around(layout, nb, &robots);
     let local = |r: usize| part.robots.binary_search(&r).ok();
@@ -218,8 +210,8 @@ pub fn wrap_plan(
     current: &[JointAngles],
     wraps: &[(usize, JointAngles)],
     disabled: &[bool],
-    cfg: &tessera_planner::PlannerConfig,
-) -> Result<(Plan, Vec<(usize, String)>), tessera_planner::PlanError> {
+    cfg: &PlannerConfig,
+) -> Result<(Plan, Vec<(usize, String)>), PlanError> {
     let n = current.len();
     let mut targets: Vec<Option<JointAngles>> = vec![None; n];
     let mut fixed = vec![true; n];
@@ -250,15 +242,15 @@ pub fn wrap_plan(
     let mut start = current.to_vec();
     let mut tries = 0;
     let out = loop {
-        let req = tessera_planner::PlanRequest {
+        let req = PlanRequest {
             current: start.clone(),
             targets: targets.clone(),
             disabled: fixed.clone(),
         };
-        match tessera_planner::plan(layout, &req, cfg) {
-            Err(e @ tessera_planner::PlanError::StartInContact { .. }) if tries < 16 => {
+        match crate::plan(layout, &req, cfg) {
+            Err(e @ PlanError::StartInContact { .. }) if tries < 16 => {
                 tries += 1;
-                let tessera_planner::PlanError::StartInContact { robot, other, .. } = &e else {
+                let PlanError::StartInContact { robot, other, .. } = &e else {
                     return Err(e);
                 };
                 let other = other
@@ -281,7 +273,7 @@ pub fn wrap_plan(
     let mut plan = Plan::hold(current);
     for &(r, _) in wraps {
         match (out.status.get(r), out.plan.trajectories.get(r)) {
-            (Some(tessera_planner::RobotStatus::Blocked(why)), _) => {
+            (Some(RobotStatus::Blocked(why)), _) => {
                 blocked.push((r, format!("wrap across the alpha range end blocked: {why}")));
             }
             (_, Some(t)) => {
@@ -309,8 +301,8 @@ pub fn merge_wraps(small: &Plan, wraps: &Plan, robots: &[usize]) -> Plan {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::verify::{VerificationReport, VerifyConfig, verify};
     use tessera_geometry::InstrumentConfig;
-    use tessera_planner::{VerificationReport, VerifyConfig, verify};
 
     /// Robot 30 of a module (an inner one) wraps from just above 0 deg to just below 360 deg.
     fn wrap_case(neighbour_beta: f64) -> (Layout, Vec<JointAngles>, JointAngles, usize) {
