@@ -93,6 +93,10 @@
 //! <= 50 waypoints per axis. Every plan respects speed, velocity step, acceleration, the
 //! waypoint count and the wire's step bounds.
 //!
+//! The reconfiguration loop's own moves between camera images (corrections of a fraction of a
+//! degree with a unidirectional final approach, wraps across the alpha range end) are made
+//! here too, in [`moves`], and gated by the same verifier before the host uploads them.
+//!
 //! Targets for tests and benchmarks: [`random_targets`], [`random_configuration`]; files:
 //! [`read_targets_csv`], [`read_poses_csv`]. Pictures: [`plan_svg`].
 
