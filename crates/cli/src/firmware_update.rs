@@ -7,6 +7,7 @@ use tessera_host::fleet::update::{
     UpdateError, UpdateOptions, UpdateProgress, UpdateReport, pack_image, synthetic_body,
 };
 use tessera_protocol::FirmwareVersion;
+use tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 
 use crate::host_bus::BusArgs;
 use crate::interrupt;
@@ -36,9 +37,9 @@ pub(crate) struct PackArgs {
     /// Version `major.minor.patch` (major and minor 0-255, patch 0-65535).
     #[arg(long, value_parser = parse_version)]
     pub(crate) version: FirmwareVersion,
-    /// Hardware id, hexadecimal (default: the Tessera STM32G431 board, 0x0431).
-    #[arg(long, default_value = "0x0431", value_parser = hardware_id)]
-    pub(crate) hardware_id: u16,
+    /// Hardware id, hexadecimal (default: the Tessera STM32G431 board's).
+    #[arg(long, default_value_t = HardwareId(TESSERA_G431_HARDWARE_ID), value_parser = hardware_id)]
+    pub(crate) hardware_id: HardwareId,
     /// Output file.
     #[arg(short, long)]
     pub(crate) output: String,
@@ -208,15 +209,32 @@ fn parse_version(s: &str) -> Result<FirmwareVersion, String> {
     Ok(FirmwareVersion::new(ma as u8, mi as u8, pa))
 }
 
+/// A board's hardware id as `--hardware-id` reads and shows it (`0x` and four hexadecimal digits): the default is
+/// `tessera_protocol`'s, the one place it is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct HardwareId(pub(crate) u16);
+
+impl std::fmt::Display for HardwareId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:#06x}", self.0)
+    }
+}
+
 /// `--hardware-id`: a 16-bit id, hexadecimal with or without `0x`.
-fn hardware_id(s: &str) -> Result<u16, String> {
+fn hardware_id(s: &str) -> Result<HardwareId, String> {
     let t = s.trim();
     let digits = t
         .strip_prefix("0x")
         .or_else(|| t.strip_prefix("0X"))
         .unwrap_or(t);
     u16::from_str_radix(digits, 16)
-        .map_err(|_| format!("hardware id `{s}` is not a 16-bit hexadecimal number (e.g. 0x0431)"))
+        .map(HardwareId)
+        .map_err(|_| {
+            format!(
+                "hardware id `{s}` is not a 16-bit hexadecimal number (e.g. {})",
+                HardwareId(TESSERA_G431_HARDWARE_ID)
+            )
+        })
 }
 
 /// The body of `synthetic:N`: N deterministic bytes, at most the chip's whole flash (a larger
@@ -242,7 +260,7 @@ pub(crate) fn pack(a: PackArgs) -> Result<()> {
         Some(n) => synthetic(n)?,
         None => std::fs::read(&a.body).with_context(|| format!("reading {}", a.body))?,
     };
-    let img = pack_image(&body, a.hardware_id, a.version);
+    let img = pack_image(&body, a.hardware_id.0, a.version);
     std::fs::write(&a.output, &img).with_context(|| format!("writing {}", a.output))?;
     println!(
         "wrote {} ({} bytes, {} chunks)",
@@ -251,4 +269,20 @@ pub(crate) fn pack(a: PackArgs) -> Result<()> {
         img.len().div_ceil(8)
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_hardware_id_reads_back_as_the_protocols() {
+        // clap shows the default with `Display` and parses it with `hardware_id`: the two
+        // must agree, or the default would silently be another board's id.
+        let default = HardwareId(TESSERA_G431_HARDWARE_ID);
+        assert_eq!(HardwareId(0x00ab).to_string(), "0x00ab");
+        assert_eq!(hardware_id(&default.to_string()), Ok(default));
+        assert_eq!(hardware_id("1234"), Ok(HardwareId(0x1234)));
+        assert!(hardware_id("0x10000").is_err());
+    }
 }

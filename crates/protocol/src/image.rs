@@ -328,7 +328,12 @@ mod tests {
     use super::*;
 
     fn image(body: &[u8]) -> ([u8; 64], ImageHeader) {
-        let h = ImageHeader::for_body(body, 0x0431, FirmwareVersion::new(1, 2, 3), 0x0800_4040);
+        let h = ImageHeader::for_body(
+            body,
+            TESSERA_G431_HARDWARE_ID,
+            FirmwareVersion::new(1, 2, 3),
+            0x0800_4040,
+        );
         (h.to_bytes(), h)
     }
 
@@ -340,17 +345,20 @@ mod tests {
         img[..64].copy_from_slice(&hb);
         img[64..].copy_from_slice(&body);
         assert_eq!(parse_image(&img), Ok((h, &body[..])));
-        assert_eq!(h.check_target(0x0431, 0x0800_4000, 48 * 1024), Ok(()));
+        assert_eq!(
+            h.check_target(TESSERA_G431_HARDWARE_ID, 0x0800_4000, 48 * 1024),
+            Ok(())
+        );
         assert!(matches!(
-            h.check_target(0x0432, 0x0800_4000, 48 * 1024),
+            h.check_target(TESSERA_G431_HARDWARE_ID + 1, 0x0800_4000, 48 * 1024),
             Err(ImageError::WrongHardware { .. })
         ));
         assert!(matches!(
-            h.check_target(0x0431, 0x0800_4000, 100),
+            h.check_target(TESSERA_G431_HARDWARE_ID, 0x0800_4000, 100),
             Err(ImageError::TooLarge { .. })
         ));
         assert!(matches!(
-            h.check_target(0x0431, 0x0800_8000, 48 * 1024),
+            h.check_target(TESSERA_G431_HARDWARE_ID, 0x0800_8000, 48 * 1024),
             Err(ImageError::WrongLinkAddress { .. })
         ));
 

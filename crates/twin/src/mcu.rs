@@ -20,6 +20,7 @@ use tessera_firmware::hw::{
 use tessera_firmware::layout::APPLICATION_DATA;
 use tessera_firmware::layout::{APPLICATION, PAGE_COUNT, PageRange};
 use tessera_firmware::units::ANGLE_UNITS_PER_DEG;
+use tessera_protocol::image::TESSERA_G431_HARDWARE_ID;
 use tessera_protocol::{Frame, NodeId};
 
 use crate::axis::{AxisModel, JointLoad, TickOutput};
@@ -191,7 +192,7 @@ impl System for McuHw {
         self.uid
     }
     fn hardware_id(&self) -> u16 {
-        0x0431
+        TESSERA_G431_HARDWARE_ID
     }
     fn reset_cause(&self) -> ResetCause {
         self.reset_cause
@@ -246,7 +247,7 @@ pub const BOOTLOADER_WRITABLE: PageRange = PageRange {
 };
 
 /// The application image the twin's factory programs: a 64-byte header for this layout's
-/// application slot and hardware id 0x0431, then `body_len` deterministic bytes (the twin runs
+/// application slot and the Tessera board's hardware id, then `body_len` deterministic bytes (the twin runs
 /// the firmware as Rust, so the body only has to verify, not execute).
 pub fn factory_image(body_len: usize) -> Vec<u8> {
     let body: Vec<u8> = (0..body_len)
@@ -254,7 +255,7 @@ pub fn factory_image(body_len: usize) -> Vec<u8> {
         .collect();
     let header = tessera_firmware::boot::mock::image_header(
         &body,
-        0x0431,
+        TESSERA_G431_HARDWARE_ID,
         tessera_firmware::can::FIRMWARE_VERSION,
     );
     let mut image = header.to_vec();
