@@ -168,10 +168,10 @@ fn simulate_loop(
             e.add_exposure(&sightings, &fsight);
         }
         let t = std::time::Instant::now();
-        let c0 = process_cpu_s();
+        let c0 = tessera_twin::bench::process_cpu_s();
         let rep = e.solve();
         out.solve_s.push(t.elapsed().as_secs_f64());
-        if let (Some(c0), Some(c1)) = (c0, process_cpu_s()) {
+        if let (Some(c0), Some(c1)) = (c0, tessera_twin::bench::process_cpu_s()) {
             out.solve_cpu_s.push(c1 - c0);
         }
         out.iterations.push(rep.iterations);
@@ -200,16 +200,6 @@ fn simulate_loop(
     }
     out.final_rms_um = rms_um(&offset);
     out
-}
-
-/// User + system CPU time of this process, s (Linux `/proc/self/stat`, 100 ticks per second,
-/// the kernel's USER_HZ on every mainstream configuration).
-fn process_cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let after = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }
 
 /// Solve time and accuracy at WST scale (32,004 robots, 1,524 fiducials), 1 and 2 exposures
