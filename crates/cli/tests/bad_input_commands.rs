@@ -189,7 +189,7 @@ fn reconfigure_and_database_entry_points() {
     #[rustfmt::skip]
     let cases = [
         case(&["reconfigure", "--bus", "sim", "--targets", "missing.csv"], 1, "missing.csv"),
-        case(&["reconfigure", "--bus", "sim", "--targets", "rt.csv"], 1, "target file rt.csv: line 2: x_mm `abc` is not a finite number"),
+        case(&["reconfigure", "--bus", "sim", "--targets", "rt.csv"], 1, "target file rt.csv: line 2: x_mm 'abc' is not a finite number"),
         case(&["reconfigure", "--bus", "slcan:/dev/ttyACM0"], 1, "reconfigure needs a Fiber View Camera"),
         case(&["db", "info", "--db", "missing.sqlite"], 1, "no robot database at missing.sqlite"),
         case(&["db", "info", "--db", "junk.sqlite"], 1, "junk.sqlite is not an SQLite database"),

@@ -120,7 +120,7 @@ pub use limits::{AxisLimits, MotionLimits, WireGrid};
 pub use plan::plan;
 pub use targets::{
     TargetSet, benchmark_request, random_configuration, random_targets, read_poses_csv,
-    read_targets_csv,
+    read_target_points_csv, read_targets_csv,
 };
 pub use trajectory::file::{PLAN_FORMAT, PlanFile, PlanIdentity, calibration_id};
 pub use trajectory::svg::plan_svg;

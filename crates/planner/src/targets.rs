@@ -188,14 +188,45 @@ pub fn read_targets_csv(
     layout: &Layout,
 ) -> Result<Vec<Option<JointAngles>>, InputError> {
     let mut out = vec![None; layout.robots.len()];
-    let mut rows = 0;
     let ins = &layout.instrument;
+    for (line, i, p) in target_rows(text, layout)? {
+        let j = layout.robots[i]
+            .calibration
+            .inverse(p, &ins.joint_ranges, ins.elbow, None)
+            .map_err(|e| InputError::Line {
+                line,
+                message: format!("robot {i}: {e}"),
+            })?;
+        out[i] = Some(j);
+    }
+    Ok(out)
+}
+
+/// The positions of a `robot,x_mm,y_mm` file as [`read_targets_csv`] reads it, not solved:
+/// one optional focal-plane position per robot of `layout` (the reconfiguration loop solves
+/// them with its own calibration and reports an unreachable one per robot).
+pub fn read_target_points_csv(
+    text: &str,
+    layout: &Layout,
+) -> Result<Vec<Option<Point2>>, InputError> {
+    let mut out = vec![None; layout.robots.len()];
+    for (_, i, p) in target_rows(text, layout)? {
+        out[i] = Some(p);
+    }
+    Ok(out)
+}
+
+/// The rows `(line, robot, position)` of a `robot,x_mm,y_mm` file: an optional header, `#`
+/// comments, at least one row, every robot of `layout` at most once.
+fn target_rows(text: &str, layout: &Layout) -> Result<Vec<(usize, usize, Point2)>, InputError> {
+    let mut rows: Vec<(usize, usize, Point2)> = Vec::new();
+    let mut seen = vec![false; layout.robots.len()];
     for (k, raw) in text.lines().enumerate() {
         let line = k + 1;
         let l = raw.trim();
         if l.is_empty()
             || l.starts_with('#')
-            || (rows == 0 && is_header(l) && !l.starts_with(|c: char| c.is_ascii_digit()))
+            || (rows.is_empty() && is_header(l) && !l.starts_with(|c: char| c.is_ascii_digit()))
         {
             continue;
         }
@@ -208,26 +239,18 @@ pub fn read_targets_csv(
         }
         let i = robot_index(f[0], layout, line)?;
         let p = Point2::new(num(f[1], "x_mm", line)?, num(f[2], "y_mm", line)?);
-        if out[i].is_some() {
+        if std::mem::replace(&mut seen[i], true) {
             return Err(InputError::Line {
                 line,
                 message: format!("robot {i} has a second target"),
             });
         }
-        let j = layout.robots[i]
-            .calibration
-            .inverse(p, &ins.joint_ranges, ins.elbow, None)
-            .map_err(|e| InputError::Line {
-                line,
-                message: format!("robot {i}: {e}"),
-            })?;
-        out[i] = Some(j);
-        rows += 1;
+        rows.push((line, i, p));
     }
-    if rows == 0 {
+    if rows.is_empty() {
         return Err(InputError::Empty);
     }
-    Ok(out)
+    Ok(rows)
 }
 
 /// Read poses from CSV text: optional header, then `robot,alpha_deg,beta_deg` rows. Robots not
@@ -372,6 +395,37 @@ mod tests {
             Err(InputError::Line { line: 1, .. })
         ));
         assert!(matches!(read_targets_csv("", &l), Err(InputError::Empty)));
+    }
+
+    #[test]
+    fn points_are_the_rows_the_solved_reader_reads() {
+        let l = Layout::module(InstrumentConfig::tessera()).unwrap();
+        let c = l.robots[3].calibration.centre_mm;
+        let text = format!(
+            "robot,x_mm,y_mm\n# comment\n3,{},{}\n7,{},{}\n",
+            c.x_mm + 1.0,
+            c.y_mm,
+            c.x_mm + 9.0,
+            c.y_mm
+        );
+        // Unsolved, robot 7's unreachable position is read as it is written.
+        let p = read_target_points_csv(&text, &l).unwrap();
+        assert_eq!(p[3], Some(Point2::new(c.x_mm + 1.0, c.y_mm)));
+        assert_eq!(p[7], Some(Point2::new(c.x_mm + 9.0, c.y_mm)));
+        assert_eq!(p.iter().filter(|x| x.is_some()).count(), 2);
+        // Solved, it names robot 7's line.
+        assert!(matches!(
+            read_targets_csv(&text, &l),
+            Err(InputError::Line { line: 4, .. })
+        ));
+        assert!(matches!(
+            read_target_points_csv("3,0,0\n3,1,1\n", &l),
+            Err(InputError::Line { line: 2, .. })
+        ));
+        assert!(matches!(
+            read_target_points_csv("# nothing\n", &l),
+            Err(InputError::Empty)
+        ));
     }
 
     #[test]

@@ -2,72 +2,15 @@
 
 use tessera_geometry::{Layout, Point2};
 
-/// Why a target file was refused; always names the line.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum TargetError {
-    /// A line that is not `robot,x_mm,y_mm`.
-    #[error("line {line}: {message}")]
-    Line {
-        /// 1-based line number.
-        line: usize,
-        /// What is wrong.
-        message: String,
-    },
-    /// No target at all.
-    #[error("the target file has no target rows (expected `robot,x_mm,y_mm` lines)")]
-    Empty,
-}
+/// Why a target file was refused (the planner's reader's error: it names the line).
+pub type TargetError = tessera_planner::InputError;
 
 /// Reads `robot,x_mm,y_mm` rows (optional header line, `#` comments) into one optional target
-/// per robot of `layout`. Reachability is not checked here: an unreachable target is reported
-/// per robot by the loop, and the other robots proceed.
+/// per robot of `layout`, with the planner's reader ([`tessera_planner::read_target_points_csv`],
+/// the one reader of the format). Reachability is not checked here: an unreachable target is
+/// reported per robot by the loop, and the other robots proceed.
 pub fn read_targets_csv(text: &str, layout: &Layout) -> Result<Vec<Option<Point2>>, TargetError> {
-    let mut out = vec![None; layout.robots.len()];
-    let mut rows = 0;
-    for (k, raw) in text.lines().enumerate() {
-        let line = k + 1;
-        let l = raw.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let f: Vec<&str> = l.split(',').map(str::trim).collect();
-        if rows == 0 && f.first().is_some_and(|s| s.eq_ignore_ascii_case("robot")) {
-            continue;
-        }
-        let err = |message: String| TargetError::Line { line, message };
-        if f.len() != 3 {
-            return Err(err(format!(
-                "expected 3 fields `robot,x_mm,y_mm`, found {}: `{l}`",
-                f.len()
-            )));
-        }
-        let robot: usize = f[0]
-            .parse()
-            .map_err(|_| err(format!("robot `{}` is not a robot index", f[0])))?;
-        if robot >= layout.robots.len() {
-            return Err(err(format!(
-                "robot {robot} does not exist: layout `{}` has robots 0..{}",
-                layout.name,
-                layout.robots.len()
-            )));
-        }
-        let num = |s: &str, what: &str| {
-            s.parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| err(format!("{what} `{s}` is not a finite number")))
-        };
-        let p = Point2::new(num(f[1], "x_mm")?, num(f[2], "y_mm")?);
-        if out[robot].is_some() {
-            return Err(err(format!("robot {robot} has a second target")));
-        }
-        out[robot] = Some(p);
-        rows += 1;
-    }
-    if rows == 0 {
-        return Err(TargetError::Empty);
-    }
-    Ok(out)
+    tessera_planner::read_target_points_csv(text, layout)
 }
 
 /// How far inside its nominal patrol annulus a random target stays, mm. The real arms differ
@@ -135,7 +78,7 @@ mod tests {
         let cases = [
             ("1,2\n", 1, "3 fields"),
             ("robot,x,y\n0,1,1\nfoo,1,1\n", 3, "not a robot index"),
-            ("99,1,1\n", 1, "does not exist"),
+            ("99,1,1\n", 1, "unknown robot 99"),
             ("0,1,nan\n", 1, "finite"),
             ("0,1,1\n\n0,2,2\n", 3, "second target"),
         ];
