@@ -213,6 +213,9 @@ pub fn correction_plan(
 }
 
 /// [`correction_plan`] with the layout's neighbour lists given (the loop computes them once).
+///
+/// Every move is drafted with its backlash-safe approach; then up to six rounds of the
+/// verifier: a robot it flags first moves straight (no overshoot), and if flagged again holds.
 pub fn correction_plan_among(
     layout: &Layout,
     nb: &Neighbours,
@@ -223,19 +226,17 @@ pub fn correction_plan_among(
     cfg: &CorrectionConfig,
 ) -> (Plan, Vec<usize>) {
     let grid = WireGrid::default();
-    let lim = cfg.limits;
     let mut plan = Plan::hold(current).quantize(&grid);
     let mut dirs = last_dir.to_vec();
     for &(robot, to) in moves {
-        let (Some(from), Some(d)) = (current.get(robot), dirs.get_mut(robot)) else {
+        let (Some(from), Some(d), Some(t)) = (
+            current.get(robot),
+            dirs.get_mut(robot),
+            plan.trajectories.get_mut(robot),
+        ) else {
             continue;
         };
-        let (alpha, da) = axis_move(from.alpha_deg, to.alpha_deg, d[0], cfg, &lim.alpha, &grid);
-        let (beta, db) = axis_move(from.beta_deg, to.beta_deg, d[1], cfg, &lim.beta, &grid);
-        *d = [da, db];
-        if let Some(t) = plan.trajectories.get_mut(robot) {
-            *t = RobotTrajectory { robot, alpha, beta };
-        }
+        (*t, *d) = robot_move(robot, *from, to, *d, cfg, &grid);
     }
     let mut held = Vec::new();
     let mut direct: Vec<usize> = Vec::new();
@@ -249,16 +250,7 @@ pub fn correction_plan_among(
     let mut changed: Option<Vec<usize>> = None;
     for _ in 0..6 {
         let involved: Vec<usize> = match &changed {
-            None => {
-                let report = verify(layout, &plan, current, disabled, &vcfg);
-                let mut v: Vec<usize> = new_findings(&report, layout, &plan, current)
-                    .iter()
-                    .flat_map(Finding::robots)
-                    .collect();
-                v.sort_unstable();
-                v.dedup();
-                v
-            }
+            None => flagged_on_the_plane(layout, &plan, current, disabled, &vcfg),
             Some(ch) => Part::around(layout, nb, ch).flagged(&plan, current, disabled, &vcfg),
         };
         let mut now: Vec<usize> = Vec::new();
@@ -277,38 +269,15 @@ pub fn correction_plan_among(
             ) else {
                 continue;
             };
-            if !direct.contains(&r) {
+            now.push(r);
+            if direct.contains(&r) {
+                held.push(r);
+                (*t, *d) = (RobotTrajectory::hold(r, *c), *old);
+            } else {
                 // The overshoot swept into a neighbour (targets may be 10 um apart): move
                 // straight instead, accepting the backlash of a reversed approach.
                 direct.push(r);
-                now.push(r);
-                let (alpha, da) = axis_move(
-                    c.alpha_deg,
-                    to.alpha_deg,
-                    0.0,
-                    &no_overshoot,
-                    &lim.alpha,
-                    &grid,
-                );
-                let (beta, db) = axis_move(
-                    c.beta_deg,
-                    to.beta_deg,
-                    0.0,
-                    &no_overshoot,
-                    &lim.beta,
-                    &grid,
-                );
-                *t = RobotTrajectory {
-                    robot: r,
-                    alpha,
-                    beta,
-                };
-                *d = [da, db];
-            } else {
-                held.push(r);
-                now.push(r);
-                *t = RobotTrajectory::hold(r, *c);
-                *d = *old;
+                (*t, *d) = robot_move(r, *c, to, [0.0, 0.0], &no_overshoot, &grid);
             }
         }
         if now.is_empty() {
@@ -318,6 +287,41 @@ pub fn correction_plan_among(
     }
     last_dir.copy_from_slice(&dirs);
     (plan.quantize(&grid), held)
+}
+
+/// Robot `robot`'s correction `from -> to`, each axis by [`axis_move`] from its last approach
+/// direction `dir`; returns the trajectory and the directions its approaches end in.
+fn robot_move(
+    robot: usize,
+    from: JointAngles,
+    to: JointAngles,
+    dir: [f64; 2],
+    cfg: &CorrectionConfig,
+    grid: &WireGrid,
+) -> (RobotTrajectory, [f64; 2]) {
+    let lim = cfg.limits;
+    let (alpha, da) = axis_move(from.alpha_deg, to.alpha_deg, dir[0], cfg, &lim.alpha, grid);
+    let (beta, db) = axis_move(from.beta_deg, to.beta_deg, dir[1], cfg, &lim.beta, grid);
+    (RobotTrajectory { robot, alpha, beta }, [da, db])
+}
+
+/// The robots named by a finding `plan` causes ([`new_findings`]) on the whole plane,
+/// ascending.
+fn flagged_on_the_plane(
+    layout: &Layout,
+    plan: &Plan,
+    current: &[JointAngles],
+    disabled: &[bool],
+    vcfg: &VerifyConfig,
+) -> Vec<usize> {
+    let report = verify(layout, plan, current, disabled, vcfg);
+    let mut v: Vec<usize> = new_findings(&report, layout, plan, current)
+        .iter()
+        .flat_map(Finding::robots)
+        .collect();
+    v.sort_unstable();
+    v.dedup();
+    v
 }
 
 #[cfg(test)]
