@@ -401,6 +401,16 @@ mod tests {
             moves: &moves,
             disabled: &disabled,
         };
+        // The last word before upload holds it too, if anything before had let it through.
+        let mut unchecked = CorrectionPlan {
+            plan: raw,
+            held: Vec::new(),
+            wraps: 0,
+            blocked: Vec::new(),
+        };
+        gate(&req, &[], &mut unchecked);
+        assert_eq!(unchecked.held, vec![r]);
+        assert!(verify(&l, &unchecked.plan, &cur, &disabled, &vcfg).is_clean());
         let mut dirs = vec![[0.0, 0.0]; n];
         let out = correction_moves(&req, &mut dirs, &cfg, &PlannerConfig::default());
         assert_eq!(out.held, vec![r]);
