@@ -33,6 +33,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             commanded: JointAngles::new(30.0, 150.0),
             measured_mm: Some(Point2::new(r.calibration.centre_mm.x_mm + 1e-3, 0.0)),
             residual_um: Some([1.0, -1.0]),
+            approach_positive: [Some(false), Some(true)],
+            compensation_deg: Some([0.9, 0.9]),
         })
         .collect();
     let mut worst = 0.0_f64;

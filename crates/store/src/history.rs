@@ -15,7 +15,7 @@ use crate::open::Store;
 use crate::types::{Timestamp, usize_at};
 
 /// Header of [`Store::export_moves_csv`].
-pub const MOVES_CSV_HEADER: [&str; 15] = [
+pub const MOVES_CSV_HEADER: [&str; 19] = [
     "batch",
     "at",
     "at_ms",
@@ -31,7 +31,16 @@ pub const MOVES_CSV_HEADER: [&str; 15] = [
     "measured_y_mm",
     "residual_x_um",
     "residual_y_um",
+    "alpha_approach",
+    "beta_approach",
+    "alpha_compensation_deg",
+    "beta_compensation_deg",
 ];
+
+/// Stored approach: +1 positive, -1 negative.
+fn approach_sql(p: Option<bool>) -> Option<i64> {
+    p.map(|p| if p { 1 } else { -1 })
+}
 
 /// Who played a batch of moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -95,6 +104,11 @@ pub struct MoveRecord {
     pub measured_mm: Option<Point2>,
     /// The loop's estimate of the fibre minus the target, um (`None`: no estimate).
     pub residual_um: Option<[f64; 2]>,
+    /// Per axis (alpha, beta): whether its last motion before the image was positive
+    /// (`None`: not known). A gear's play makes the two approaches of one pose land apart.
+    pub approach_positive: [Option<bool>; 2],
+    /// The backlash compensation the firmware applied, (alpha, beta), deg (`None`: not known).
+    pub compensation_deg: Option<[f64; 2]>,
 }
 
 /// A stored move with its batch.
@@ -199,8 +213,9 @@ impl Store {
         {
             let mut ins = tx.prepare_cached(
                 "INSERT INTO moves (batch, robot, target_x_mm, target_y_mm, alpha_deg, beta_deg, \
-                 measured_x_mm, measured_y_mm, residual_x_um, residual_y_um) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                 measured_x_mm, measured_y_mm, residual_x_um, residual_y_um, alpha_approach, \
+                 beta_approach, alpha_compensation_deg, beta_compensation_deg) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
             )?;
             for m in moves {
                 let r = m.robot;
@@ -216,6 +231,10 @@ impl Store {
                     opt("measured y", m.measured_mm.map(|p| p.y_mm))?,
                     opt("residual x", m.residual_um.map(|d| d[0]))?,
                     opt("residual y", m.residual_um.map(|d| d[1]))?,
+                    approach_sql(m.approach_positive[0]),
+                    approach_sql(m.approach_positive[1]),
+                    opt("compensation alpha", m.compensation_deg.map(|c| c[0]))?,
+                    opt("compensation beta", m.compensation_deg.map(|c| c[1]))?,
                 ])
                 .map_err(|e| match e.sqlite_error_code() {
                     Some(rusqlite::ErrorCode::ConstraintViolation) => StoreError::invalid(
@@ -271,7 +290,8 @@ impl Store {
         let sql = format!(
             "SELECT m.batch, b.at_ms, b.source, b.field, b.iteration, m.robot, m.target_x_mm, \
              m.target_y_mm, m.alpha_deg, m.beta_deg, m.measured_x_mm, m.measured_y_mm, \
-             m.residual_x_um, m.residual_y_um \
+             m.residual_x_um, m.residual_y_um, m.alpha_approach, m.beta_approach, \
+             m.alpha_compensation_deg, m.beta_compensation_deg \
              FROM moves m JOIN move_batches b ON b.id = m.batch {tail}"
         );
         let mut stmt = self.conn.prepare_cached(&sql)?;
@@ -291,6 +311,11 @@ impl Store {
                     commanded: JointAngles::new(r.get(8)?, r.get(9)?),
                     measured_mm: pt(r.get(10)?, r.get(11)?).map(|(x, y)| Point2::new(x, y)),
                     residual_um: pt(r.get(12)?, r.get(13)?).map(|(x, y)| [x, y]),
+                    approach_positive: [
+                        r.get::<_, Option<i64>>(14)?.map(|d| d > 0),
+                        r.get::<_, Option<i64>>(15)?.map(|d| d > 0),
+                    ],
+                    compensation_deg: pt(r.get(16)?, r.get(17)?).map(|(a, b)| [a, b]),
                 },
             })?;
         }
@@ -300,7 +325,9 @@ impl Store {
     /// Writes the move history as CSV, oldest first, optionally of one robot and one field
     /// only; returns the number of rows. Columns: `batch, at, at_ms, source, field,
     /// iteration, robot, target_x_mm, target_y_mm, alpha_deg, beta_deg, measured_x_mm,
-    /// measured_y_mm, residual_x_um, residual_y_um` (empty cell: not measured).
+    /// measured_y_mm, residual_x_um, residual_y_um, alpha_approach, beta_approach,
+    /// alpha_compensation_deg, beta_compensation_deg` (empty cell: not measured or not known;
+    /// approach +1 positive, -1 negative).
     pub fn export_moves_csv(
         &self,
         robot: Option<usize>,
@@ -333,6 +360,12 @@ impl Store {
                     opt(r.measured_mm.map(|p| p.y_mm)),
                     opt(r.residual_um.map(|d| d[0])),
                     opt(r.residual_um.map(|d| d[1])),
+                    approach_sql(r.approach_positive[0])
+                        .map_or_else(String::new, |d| d.to_string()),
+                    approach_sql(r.approach_positive[1])
+                        .map_or_else(String::new, |d| d.to_string()),
+                    opt(r.compensation_deg.map(|c| c[0])),
+                    opt(r.compensation_deg.map(|c| c[1])),
                 ])?;
                 n += 1;
                 Ok(())

@@ -25,7 +25,7 @@ pub struct Migration {
 }
 
 /// Every migration, in order; `MIGRATIONS[i].version == i + 1`.
-pub const MIGRATIONS: [Migration; 3] = [
+pub const MIGRATIONS: [Migration; 4] = [
     Migration {
         version: 1,
         name: "0001_robots_calibrations.sql",
@@ -40,6 +40,11 @@ pub const MIGRATIONS: [Migration; 3] = [
         version: 3,
         name: "0003_firmware_replacements.sql",
         sql: include_str!("../migrations/0003_firmware_replacements.sql"),
+    },
+    Migration {
+        version: 4,
+        name: "0004_move_approach.sql",
+        sql: include_str!("../migrations/0004_move_approach.sql"),
     },
 ];
 
@@ -99,10 +104,11 @@ mod tests {
     /// same version. To change the schema, add a migration and pin its hash here.
     #[test]
     fn released_migrations_are_unchanged() {
-        let pinned: [u64; 3] = [
+        let pinned: [u64; 4] = [
             0x308f_f721_4e1a_19b0,
             0x5118_c391_ce9b_c237,
             0x495e_4d9e_4086_df96,
+            0x4613_9963_ea0d_cf37,
         ];
         for (m, want) in MIGRATIONS.iter().zip(pinned) {
             let got = fnv1a(&m.sql.replace("\r\n", "\n"));
@@ -140,7 +146,10 @@ mod tests {
     #[test]
     fn migrating_twice_applies_nothing_the_second_time() {
         let mut c = Connection::open_in_memory().unwrap();
-        assert_eq!(migrate_to(&mut c, SCHEMA_VERSION).unwrap(), vec![1, 2, 3]);
+        assert_eq!(
+            migrate_to(&mut c, SCHEMA_VERSION).unwrap(),
+            vec![1, 2, 3, 4]
+        );
         assert!(migrate_to(&mut c, SCHEMA_VERSION).unwrap().is_empty());
         assert_eq!(schema_version(&c).unwrap(), SCHEMA_VERSION);
         assert_eq!(application_id(&c).unwrap(), APPLICATION_ID);

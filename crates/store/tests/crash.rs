@@ -32,6 +32,8 @@ fn batch_of(layout: &Layout, i: u32) -> (MoveBatch, Vec<MoveRecord>) {
             commanded: JointAngles::new(1.0, 2.0),
             measured_mm: None,
             residual_um: Some([0.5, 0.5]),
+            approach_positive: [Some(true), None],
+            compensation_deg: None,
         })
         .collect();
     (b, moves)

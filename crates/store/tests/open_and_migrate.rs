@@ -294,7 +294,11 @@ fn a_truncated_file_is_refused() {
 fn migrations_are_listed_in_order() {
     assert_eq!(MIGRATIONS.len() as u32, SCHEMA_VERSION);
     for m in &MIGRATIONS {
-        assert!(m.sql.contains("CREATE TABLE"), "{}", m.name);
+        assert!(
+            m.sql.contains("CREATE TABLE") || m.sql.contains("ALTER TABLE"),
+            "{}",
+            m.name
+        );
     }
 }
 

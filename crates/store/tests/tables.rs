@@ -379,6 +379,8 @@ fn moves(n: usize, shift: f64) -> Vec<MoveRecord> {
             commanded: JointAngles::new(10.0 + i as f64, 150.0),
             measured_mm: (i % 3 != 0).then(|| Point2::new(i as f64 + 0.001, shift)),
             residual_um: (i % 3 != 0).then_some([1.0, -0.5]),
+            approach_positive: [(i % 2 == 0).then_some(i % 4 == 0), Some(true)],
+            compensation_deg: (i % 5 != 0).then_some([0.9, 0.75]),
         })
         .collect()
 }

@@ -48,7 +48,7 @@ pub use correct::CorrectionConfig;
 pub use estimate::EstimatorConfig;
 use execute::{Loop, moves};
 use observe::stats;
-pub use report::{Accuracy, Failure, IterationReport, ReconfigReport, TimeSplit};
+pub use report::{Accuracy, Failure, IterationReport, ReconfigReport, RobotPose, TimeSplit};
 
 use crate::fleet::FocalPlane;
 
@@ -264,6 +264,7 @@ pub fn reconfigure(
             time,
             residuals: obs.residuals,
             failures: lp.failures.len(),
+            poses: RobotPose::all(&lp.current, &lp.last_dir, &obs.estimates),
         });
         if to_correct.is_empty() || last {
             break;

@@ -107,6 +107,42 @@ pub struct IterationReport {
     pub residuals: Vec<(usize, Point2, Point2)>,
     /// Failures so far.
     pub failures: usize,
+    /// Per robot, what the host knows after this iteration's move (never the simulation's
+    /// truth): what the robot database's move history logs and a refit learns from.
+    pub poses: Vec<RobotPose>,
+}
+
+/// One robot after one iteration's move, as the host knows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotPose {
+    /// Joint angles it was commanded (as it reported them back).
+    pub commanded: tessera_geometry::JointAngles,
+    /// Per axis: whether its last motion was positive (`None`: it has not moved in this loop).
+    pub approach_positive: [Option<bool>; 2],
+    /// The loop's estimate of its fibre (`None`: not seen, or out of the loop).
+    pub estimate_mm: Option<Point2>,
+}
+
+impl RobotPose {
+    /// Every robot's pose from the loop's state.
+    pub(super) fn all(
+        current: &[tessera_geometry::JointAngles],
+        last_dir: &[[f64; 2]],
+        estimates: &[Option<Point2>],
+    ) -> Vec<Self> {
+        let dir = |d: f64| (d != 0.0).then_some(d > 0.0);
+        current
+            .iter()
+            .enumerate()
+            .map(|(r, j)| Self {
+                commanded: *j,
+                approach_positive: last_dir
+                    .get(r)
+                    .map_or([None; 2], |d| [dir(d[0]), dir(d[1])]),
+                estimate_mm: estimates.get(r).copied().flatten(),
+            })
+            .collect()
+    }
 }
 
 /// The whole run.
@@ -524,6 +560,7 @@ mod tests {
             time: TimeSplit::default(),
             residuals: Vec::new(),
             failures: 56,
+            poses: Vec::new(),
         };
         let mut rep = ReconfigReport {
             layout: "module".into(),
