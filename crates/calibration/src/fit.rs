@@ -77,6 +77,14 @@ pub struct FitConfig {
     /// turbulence per image): without the prior, the noise of the beta fit would be written
     /// into the calibration.
     pub gear_scale_prior_sigma: f64,
+    /// Prior 1-sigma of every parameter around the prior model's value, fit order
+    /// ([`crate::model::PARAM_NAMES`]); `f64::INFINITY`: none (the default for all ten: a
+    /// campaign's poses determine every parameter they free). A refit from a short move
+    /// history sets them ([`crate::history`]): the result is then the most probable
+    /// calibration given the earlier one and the new moves, and a parameter the moves barely
+    /// see stays near its earlier value instead of taking the noise. The gear scales take the
+    /// smaller of this and [`Self::gear_scale_prior_sigma`].
+    pub prior_sigma: [f64; MODEL_PARAMS],
 }
 
 impl Default for FitConfig {
@@ -95,6 +103,7 @@ impl Default for FitConfig {
             max_scale_change: 0.01,
             max_offset_deg: 5.0,
             gear_scale_prior_sigma: 3e-4,
+            prior_sigma: [f64::INFINITY; MODEL_PARAMS],
         }
     }
 }
@@ -293,9 +302,13 @@ pub fn fit_robot(
     let priors = free
         .iter()
         .enumerate()
-        .filter(|(_, p)| matches!(p, 6 | 7))
-        .filter(|_| cfg.gear_scale_prior_sigma.is_finite() && cfg.gear_scale_prior_sigma > 0.0)
-        .map(|(c, &p)| (c, base[p], cfg.gear_scale_prior_sigma))
+        .filter_map(|(c, &p)| {
+            let mut sigma = cfg.prior_sigma[p];
+            if matches!(p, 6 | 7) {
+                sigma = sigma.min(cfg.gear_scale_prior_sigma);
+            }
+            (sigma.is_finite() && sigma > 0.0).then_some((c, base[p], sigma))
+        })
         .collect();
     let mut problem = Problem {
         obs,

@@ -10,14 +10,18 @@
 //! The fit knows nothing of buses or cameras: it takes, per pose, the commanded joint angles,
 //! the direction each axis last moved in, and the measured fibre position. The calibration
 //! campaign that produces those (`tessera_host::calibrate`) and the command
-//! (`tessera calibrate`) are above it. Real focal planes do the same: DESI fits each
+//! (`tessera calibrate`) are above it. [`history`] refits a robot from the moves the
+//! reconfigurations logged ([`refit_from_history`]: `tessera calibrate --from-history`,
+//! `tessera reconfigure --refine`). Real focal planes do the same: DESI fits each
 //! positioner's calibration from its logged moves and FVC positions (desimeter), SDSS-V keeps
 //! per-robot calibration tables.
 
 pub mod fit;
+pub mod history;
 pub mod model;
 
 pub use fit::{FitConfig, FitFailure, Observation, RobotFit, fit_robot};
+pub use history::{HistoryConfig, HistoryError, HistoryFit, refit_from_history};
 pub use model::{MODEL_PARAMS, PARAM_NAMES, RobotModel};
 
 use tessera_store::{Calibration, CalibrationParams, FitQuality};
