@@ -20,6 +20,7 @@ use crate::args;
 use crate::host_bus::{BusArgs, Simulated};
 
 mod plane;
+pub(crate) mod refine;
 mod truth;
 
 pub(crate) use plane::{RobotDb, commission_with};
@@ -64,6 +65,12 @@ pub(crate) struct CalibrateArgs {
     /// through its oracle, for the report; the fit never sees it).
     #[arg(long)]
     pub(crate) truth: bool,
+    /// Online refinement instead of a campaign: refit every robot from the moves its
+    /// reconfigurations logged since its current calibration (`tessera reconfigure --db`),
+    /// no robot moves and no bus is opened. The new version's provenance is `history`;
+    /// robots whose fit fails are flagged for a campaign.
+    #[arg(long)]
+    pub(crate) from_history: bool,
 }
 
 struct Bars {
@@ -102,6 +109,9 @@ pub(crate) struct FromDatabase {
     pub(crate) fixed: Vec<bool>,
     /// Fitted gear scales.
     pub(crate) gear_scale: Vec<[f64; 2]>,
+    /// The backlash compensation written to every robot at commissioning, deg (`None`: not
+    /// written, the robots keep theirs), for the move history.
+    pub(crate) compensation: Option<Vec<[f64; 2]>>,
 }
 
 /// `tessera reconfigure --db PATH`: commissions the twin with each robot's fitted backlash,
@@ -116,11 +126,14 @@ pub(crate) fn use_database(
 ) -> Result<FromDatabase> {
     let db = RobotDb::open(Some(path), &fp.layout)?;
     let fixed = db.fixed();
+    let mut written = None;
     if let Simulated::Twin(t) = simulated {
         let catalogue = bus
             .backlash_comp_deg
             .map_or(t.nominal_backlash_deg, |b| [b, b]);
-        commission_with(fp, &db.compensation(catalogue), &fixed);
+        let compensation = db.compensation(catalogue);
+        commission_with(fp, &compensation, &fixed);
+        written = Some(compensation);
     } else {
         println!(
             "robot database: the robots keep the backlash compensation they have (it is written              at commissioning, before the datum; a compensation changed after it would move the              joint frame)"
@@ -142,11 +155,35 @@ pub(crate) fn use_database(
     Ok(FromDatabase {
         fixed,
         gear_scale: db.gear_scale(),
+        compensation: written,
     })
+}
+
+/// `tessera calibrate --from-history`: the refinement alone, on the database only.
+fn run_from_history(a: &CalibrateArgs) -> Result<()> {
+    let layout = a.bus.layout.build()?;
+    let mut db = RobotDb::open(a.db.as_deref(), &layout)?;
+    let opts = refine::RefineOptions {
+        tag: a.tag.as_deref(),
+        note: &a.note,
+        no_current: a.no_current,
+        dry_run: a.dry_run,
+    };
+    let out = refine::refine(
+        &mut db.store,
+        layout.robots.len(),
+        &tessera_calibration::HistoryConfig::default(),
+        &opts,
+    )?;
+    refine::print(&out, &opts);
+    Ok(())
 }
 
 /// Runs `tessera calibrate`.
 pub(crate) fn run(a: CalibrateArgs) -> Result<()> {
+    if a.from_history {
+        return run_from_history(&a);
+    }
     if a.bus.bus != "sim" && a.bus.bus != "twin" {
         bail!(
             "calibrate needs a Fiber View Camera: only the simulated focal planes have one today \

@@ -13,6 +13,7 @@ use tessera_store::{
 };
 
 mod calibration;
+pub(crate) mod record;
 
 /// `tessera db` options.
 #[derive(Debug, Args)]

@@ -21,6 +21,10 @@ pub(crate) struct FleetArgs {
     /// Buses and layout.
     #[command(flatten)]
     pub(crate) bus: BusArgs,
+    /// Robot database (docs/database.md): `goto`, `play` and `datum` add to each robot's
+    /// health counters there, `status` records each node's firmware version.
+    #[arg(long, value_name = "PATH", global = true)]
+    pub(crate) db: Option<std::path::PathBuf>,
     /// What to do.
     #[command(subcommand)]
     pub(crate) cmd: FleetCmd,
@@ -236,13 +240,45 @@ fn report_motion(fp: &FocalPlane, what: &str, rep: &MotionReport) -> usize {
 
 /// The end of a datum: every robot's collision reports and status bits (no pose is
 /// commanded: the datum finds it).
-fn datum_outcome(fp: &mut FocalPlane, earlier: &PerRobot<()>) -> Result<usize> {
+fn datum_outcome(
+    fp: &mut FocalPlane,
+    earlier: &PerRobot<()>,
+    db: Option<&std::path::Path>,
+) -> Result<usize> {
     interrupt::stop_if_requested(fp)?;
     let asked: BTreeMap<usize, Option<JointAngles>> =
         (0..fp.layout.robots.len()).map(|r| (r, None)).collect();
     let rep = fp.finish_motion(&asked, earlier, Duration::from_secs(30));
     interrupt::stop_if_requested(fp)?;
+    count_health(db, fp, &rep, true)?;
     Ok(report_motion(fp, "datum", &rep))
+}
+
+/// The robot database of `--db`, checked to be this plane's.
+fn open_db(path: &std::path::Path, fp: &FocalPlane) -> Result<tessera_store::Store> {
+    let store = tessera_store::Store::open(path)
+        .with_context(|| format!("robot database {}", path.display()))?;
+    store
+        .check_layout(&fp.layout)
+        .with_context(|| format!("robot database {}", path.display()))?;
+    Ok(store)
+}
+
+/// `--db`: adds a motion's counts to the robots' health counters.
+fn count_health(
+    db: Option<&std::path::Path>,
+    fp: &FocalPlane,
+    rep: &MotionReport,
+    datum: bool,
+) -> Result<()> {
+    let Some(p) = db else { return Ok(()) };
+    let deltas = crate::db::record::health_of_motion(rep, datum);
+    open_db(p, fp)?.add_health(tessera_store::Timestamp::now(), &deltas)?;
+    println!(
+        "robot database: health counters of {} robots updated",
+        deltas.len()
+    );
+    Ok(())
 }
 
 fn target_of(fp: &FocalPlane, robot: usize) -> tessera_host::engine::Target {
@@ -372,6 +408,14 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
                     }
                 }
             }
+            if let Some(p) = &a.db {
+                let fw = crate::db::record::firmware_of(&mut fp, tessera_store::Timestamp::now());
+                open_db(p, &fp)?.record_firmware(&fw)?;
+                println!(
+                    "robot database: firmware versions of {} robots recorded",
+                    fw.len()
+                );
+            }
             summarize(&fp, "status", &st)
         }
         FleetCmd::Discover { uid_map, write_map } => {
@@ -406,7 +450,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
                     (*r, res)
                 })
                 .collect();
-            datum_outcome(&mut fp, &earlier)?
+            datum_outcome(&mut fp, &earlier, a.db.as_deref())?
         }
         FleetCmd::Datum { axes } => {
             let axes = match axes {
@@ -415,7 +459,7 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             };
             fp.take_reports();
             let r = fp.datum(axes, Duration::from_secs(30));
-            datum_outcome(&mut fp, &r)?
+            datum_outcome(&mut fp, &r, a.db.as_deref())?
         }
         FleetCmd::Goto {
             robot,
@@ -425,9 +469,10 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
             let target = JointAngles::new(alpha_deg, beta_deg);
             let rep = fp.goto_and_check(&[(robot, target)], Duration::from_secs(10));
             interrupt::stop_if_requested(&mut fp)?;
+            count_health(a.db.as_deref(), &fp, &rep, false)?;
             report_motion(&fp, "goto", &rep)
         }
-        FleetCmd::Play { plan, slot } => play(&mut fp, &plan, slot)?,
+        FleetCmd::Play { plan, slot } => play(&mut fp, &plan, slot, a.db.as_deref())?,
         FleetCmd::Stop => {
             let r = fp.stop_all();
             summarize(&fp, "stop", &r)
@@ -473,7 +518,12 @@ pub(crate) fn run(a: FleetArgs) -> Result<()> {
     Ok(())
 }
 
-fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> {
+fn play(
+    fp: &mut FocalPlane,
+    path: &std::path::Path,
+    slot: u8,
+    db: Option<&std::path::Path>,
+) -> Result<usize> {
     let file = crate::plan::read_plan_file(path)?;
     let played = fp.play(&file, slot);
     interrupt::stop_if_requested(fp)?;
@@ -499,5 +549,6 @@ fn play(fp: &mut FocalPlane, path: &std::path::Path, slot: u8) -> Result<usize> 
         path.display(),
         file.plan.duration_s()
     );
+    count_health(db, fp, &rep, false)?;
     Ok(report_motion(fp, "play", &rep))
 }

@@ -111,8 +111,20 @@ pub(crate) struct ReconfigureArgs {
     /// the datum, its gear scale on the blind move; disabled and offline robots are fixed
     /// obstacles, never commanded. Without it, the nominal calibration and the catalogue
     /// backlash.
+    /// The reconfiguration is logged there too: its record (per-iteration accuracy and time
+    /// split), one move batch per iteration (each robot's target, commanded joints and
+    /// approach, where the loop saw its fibre, the residual) and the health counters.
     #[arg(long, value_name = "PATH")]
     pub(crate) db: Option<PathBuf>,
+    /// With --db: after the loop, refit every robot's calibration from its logged moves and
+    /// write it as a new version (provenance `history`), so the next field starts from it
+    /// (`tessera calibrate --from-history`).
+    #[arg(long, requires = "db")]
+    pub(crate) refine: bool,
+    /// Field name kept with the logged moves (default: the target file's name, else
+    /// `random-<target seed>`).
+    #[arg(long)]
+    pub(crate) field: Option<String>,
     /// Directory for the report, SVG plots and the final residuals CSV.
     #[arg(long, default_value = "reconfigure-out")]
     pub(crate) out: PathBuf,
@@ -173,6 +185,61 @@ fn stopped(fp: &mut tessera_host::fleet::FocalPlane, e: ReconfigError) -> anyhow
     }
 }
 
+/// The field's name for the move history.
+fn field_name(a: &ReconfigureArgs) -> String {
+    match (&a.field, &a.targets) {
+        (Some(f), _) => f.clone(),
+        (None, Some(p)) => p.file_stem().map_or_else(
+            || p.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        ),
+        (None, None) => format!("random-{}", a.target_seed),
+    }
+}
+
+/// `--db`: logs the reconfiguration, then with `--refine` refits from the history.
+fn record(
+    a: &ReconfigureArgs,
+    path: &std::path::Path,
+    from_db: &crate::calibrate::FromDatabase,
+    report: &tessera_host::reconfig::ReconfigReport,
+    targets: &[Option<tessera_geometry::Point2>],
+    started: tessera_store::Timestamp,
+) -> Result<()> {
+    let mut store = tessera_store::Store::open(path)
+        .with_context(|| format!("robot database {}", path.display()))?;
+    let field = field_name(a);
+    let logged = crate::db::record::log_reconfiguration(
+        &mut store,
+        report,
+        targets,
+        from_db.compensation.as_deref(),
+        &field,
+        started,
+    )?;
+    println!(
+        "robot database: reconfiguration {} of field `{field}` logged: {} move batches, {} moves, \
+         health counters of {} robots",
+        logged.reconfiguration, logged.batches, logged.moves, logged.robots_counted
+    );
+    if a.refine {
+        let opts = crate::calibrate::refine::RefineOptions {
+            tag: None,
+            note: "",
+            no_current: false,
+            dry_run: false,
+        };
+        let out = crate::calibrate::refine::refine(
+            &mut store,
+            report.robots,
+            &tessera_calibration::HistoryConfig::default(),
+            &opts,
+        )?;
+        crate::calibrate::refine::print(&out, &opts);
+    }
+    Ok(())
+}
+
 /// Runs `tessera reconfigure`.
 pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
     if a.bus.bus != "sim" && a.bus.bus != "twin" {
@@ -183,6 +250,7 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
+    let started = tessera_store::Timestamp::now();
     // A signal stops every robot between the loop's moves (`crate::interrupt`).
     let section = interrupt::stoppable("reconfigure");
     let (simulated, mut fp) = a.bus.open(a.db.is_none())?;
@@ -350,6 +418,9 @@ pub(crate) fn run(a: ReconfigureArgs) -> Result<()> {
         }
     }
     std::fs::write(a.out.join("residuals.csv"), csv)?;
+    if let (Some(path), Some(from_db)) = (&a.db, &from_db) {
+        record(&a, path, from_db, &report, &targets, started)?;
+    }
     simulated.print_twin_report();
     println!(
         "wrote {}/report.txt, quiver-{{0,{last}}}.svg, histogram-{{0,{last}}}.svg, residuals.csv ({:.1} s wall)",

@@ -257,6 +257,21 @@ impl Store {
         )
     }
 
+    /// A robot's moves in batches stamped after `after`, newest first, at most `limit`: what
+    /// a refit takes on top of the calibration version created at `after` (the moves before
+    /// it are in that version already).
+    pub fn moves_after(
+        &self,
+        robot: usize,
+        after: Timestamp,
+        limit: usize,
+    ) -> Result<Vec<StoredMove>> {
+        self.query_moves(
+            "WHERE m.robot = ?1 AND b.at_ms > ?2 ORDER BY m.batch DESC LIMIT ?3",
+            params![robot_id(robot), after.0, robot_id(limit)],
+        )
+    }
+
     /// Every move of one batch, by robot.
     pub fn batch_moves(&self, batch: i64) -> Result<Vec<StoredMove>> {
         self.query_moves("WHERE m.batch = ?1 ORDER BY m.robot", params![batch])
