@@ -39,6 +39,11 @@ pub struct HistoryConfig {
     pub fit: FitConfig,
     /// Fewest measured moves (distinct poses) for a refit. Default 3.
     pub min_moves: usize,
+    /// Fewest moves for outlier rejection: below it every move is kept (the rejection's
+    /// robust scale is the median residual, meaningless over a handful of points; one
+    /// field's three moves would lose one whenever one residual is twice the others).
+    /// Default 10.
+    pub min_moves_for_rejection: usize,
     /// Newest moves of a robot used at most. Default 2,000 (a year of fields).
     pub max_moves: usize,
     /// Two logged moves whose commanded joints differ by less than this on both axes are the
@@ -70,6 +75,7 @@ impl Default for HistoryConfig {
                 ..FitConfig::default()
             },
             min_moves: 3,
+            min_moves_for_rejection: 10,
             max_moves: 2000,
             same_pose_deg: 1e-4,
             measurement_sigma_um: 3.0,
@@ -227,6 +233,11 @@ pub fn refit_from_history(
     }
     let fit_cfg = FitConfig {
         prior_sigma: sigma,
+        outlier_sigmas: if obs.len() < cfg.min_moves_for_rejection {
+            f64::INFINITY
+        } else {
+            cfg.fit.outlier_sigmas
+        },
         ..cfg.fit
     };
     let fit = fit_robot(&prior, &obs, &fit_cfg)?;
