@@ -136,7 +136,9 @@ pub(crate) fn use_database(
         written = Some(compensation);
     } else {
         println!(
-            "robot database: the robots keep the backlash compensation they have (it is written              at commissioning, before the datum; a compensation changed after it would move the              joint frame)"
+            "robot database: the robots keep the backlash compensation they have (it is written \
+             at commissioning, before the datum; a compensation changed after it would move the \
+             joint frame)"
         );
     }
     let fitted = db.apply(&mut fp.layout);
@@ -148,7 +150,8 @@ pub(crate) fn use_database(
         }
     }
     println!(
-        "robot database {}: {fitted} robots with a fitted calibration (the rest nominal), {}          fixed obstacles, {untargeted} targets dropped for robots that may not take one",
+        "robot database {}: {fitted} robots with a fitted calibration (the rest nominal), {} \
+         fixed obstacles, {untargeted} targets dropped for robots that may not take one",
         path.display(),
         fixed.iter().filter(|f| **f).count()
     );
