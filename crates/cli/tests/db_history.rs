@@ -163,7 +163,7 @@ fn reconfigure_db_logs_every_iteration_and_refine_writes_a_history_version() {
     let changes = 1 + moves.windows(2).filter(|w| w[0] != w[1]).count();
     let robot = ok(&["db", "--db", &db, "robots", "show", first]);
     assert!(
-        robot.contains(&format!("health since")) && robot.contains(&format!(": {changes} moves")),
+        robot.contains("health since") && robot.contains(&format!(": {changes} moves")),
         "{changes} moves expected:\n{robot}"
     );
     let versions = ok(&["db", "--db", &db, "calibration", "list"]);

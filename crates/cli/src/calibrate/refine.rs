@@ -108,7 +108,7 @@ fn write(store: &mut Store, out: &mut Refinement, opts: &RefineOptions<'_>) -> R
         let rows: Vec<(usize, Calibration)> = out
             .fitted
             .iter()
-            .map(|(r, f)| (*r, f.calibration.clone()))
+            .map(|(r, f)| (*r, f.calibration))
             .collect();
         out.version = Some(store.add_calibration_version(
             &NewVersion {
