@@ -10,13 +10,15 @@
 //! A reconfiguration moves each robot to a few random poses a night (the blind move, then
 //! corrections of tens of um next to it), not through a designed pattern, and the approach
 //! of each axis is whatever the plan's last segment did, not both ways at every pose. So the
-//! refit is a Bayesian update rather than a fresh fit: the earlier calibration is a Gaussian
-//! prior on every parameter ([`FitConfig::prior_sigma`]: its fitted 1-sigma, or
-//! [`HistoryConfig::nominal_sigma`] for a parameter never fitted), and only the moves logged
-//! after it are the data. A parameter the moves do not see stays at its earlier value; one
-//! they see moves toward what they say. The fitted uncertainties are the diagonal of the
-//! posterior only (their correlations are not stored), so a long chain of refits is slightly
-//! overconfident; a campaign resets it.
+//! refit is a Bayesian update rather than a fresh fit: a base calibration is a Gaussian prior
+//! on every parameter ([`FitConfig::prior_sigma`]: its fitted 1-sigma, or
+//! [`HistoryConfig::nominal_sigma`] for a parameter never fitted), and the moves logged after
+//! it are the data. A parameter the moves do not see stays at its base value; one they see
+//! moves toward what they say. The caller picks the base: `tessera calibrate --from-history`
+//! takes the robot's last calibration that was not itself a refit (a campaign, an import, the
+//! nominal one) and every move since, so each refit is one fit over all the fields so far
+//! (an earlier refit as the prior would count its moves twice, and a chain of refits would
+//! lose the correlations between the parameters, which the stored 1-sigmas do not keep).
 //!
 //! The positive-approach offset of each axis (the play against the compensation) is fitted
 //! when both approaches occur in the data, and always from the compensation logged with each
@@ -98,7 +100,7 @@ impl Default for HistoryConfig {
 /// Why a robot was not refitted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum HistoryError {
-    /// Nothing was logged for the robot since its calibration.
+    /// Nothing new was logged for the robot since its calibration (or its last refit).
     #[error("no moves logged since its calibration")]
     NoMoves,
     /// Too few measured poses.

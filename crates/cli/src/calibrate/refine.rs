@@ -1,5 +1,6 @@
 //! Online refinement: every robot's calibration refitted from the moves its reconfigurations
-//! logged since its current calibration (`tessera_calibration::history`), written as a new
+//! logged since its last calibration that was not itself a refit (a campaign, an import, the
+//! nominal one: the prior), all at once (`tessera_calibration::history`), written as a new
 //! version with provenance `history` (`tessera calibrate --from-history`,
 //! `tessera reconfigure --refine`; docs/calibration.md).
 
@@ -37,6 +38,49 @@ pub(crate) struct RefineOptions<'a> {
     pub(crate) dry_run: bool,
 }
 
+/// Provenance prefix of a refinement's version.
+const HISTORY: &str = "history";
+
+/// Robot `r`'s base for a refit: its newest calibration of the unit in place that did not
+/// come from a refit (a campaign, an import, the nominal one), and when it was written. The
+/// refit takes every move logged since, all at once, with that calibration as the prior: an
+/// earlier refit's result is not a prior (its moves are in the data again), and one fit over
+/// all the fields keeps the correlations a chain of refits would lose.
+fn base_of(
+    store: &Store,
+    r: usize,
+    versions: &BTreeMap<VersionId, (Timestamp, bool)>,
+) -> Result<Option<(Calibration, Timestamp)>> {
+    let base = store
+        .calibration_history(r)?
+        .into_iter()
+        .filter(|c| c.archived.is_none())
+        .filter_map(|c| {
+            let (created, refit) = versions.get(&c.version).copied()?;
+            (!refit).then_some((c.calibration, created))
+        })
+        .next_back();
+    Ok(base)
+}
+
+/// Whether `moves` (newest first) hold one logged after robot `r`'s current calibration (a
+/// refit with nothing new would write the same calibration again).
+fn new_moves(
+    store: &Store,
+    r: usize,
+    versions: &BTreeMap<VersionId, (Timestamp, bool)>,
+    moves: &[tessera_store::StoredMove],
+) -> Result<bool> {
+    let current = store
+        .current_calibration(r)?
+        .and_then(|c| versions.get(&c.version).copied());
+    Ok(match (current, moves.first()) {
+        (_, None) => false,
+        (Some((created, true)), Some(newest)) => newest.at > created,
+        (_, Some(_)) => true,
+    })
+}
+
 /// The compensation the firmware applies to robot `r` now: the newest logged one, else the
 /// calibration's play (what commissioning writes for a fitted robot).
 fn compensation_now(moves: &[tessera_store::StoredMove], cal: &Calibration) -> [f64; 2] {
@@ -62,10 +106,10 @@ pub(crate) fn refine(
             store.path().display()
         );
     }
-    let created: BTreeMap<VersionId, Timestamp> = store
+    let versions: BTreeMap<VersionId, (Timestamp, bool)> = store
         .versions()?
         .into_iter()
-        .map(|v| (v.id, v.created))
+        .map(|v| (v.id, (v.created, v.provenance.starts_with(HISTORY))))
         .collect();
     let records = store.robots()?;
     let mut out = Refinement::default();
@@ -74,20 +118,24 @@ pub(crate) fn refine(
             .iter()
             .find(|x| x.index == r)
             .is_some_and(|x| x.state.takes_targets());
-        let current = store.current_calibration(r)?;
-        let (true, Some(current)) = (takes, current) else {
+        let base = if takes {
+            base_of(store, r, &versions)?
+        } else {
+            None
+        };
+        let Some((base, since)) = base else {
             out.skipped += 1;
             continue;
         };
-        let since = created
-            .get(&current.version)
-            .copied()
-            .unwrap_or(Timestamp(i64::MIN));
         let moves = store.moves_after(r, since, cfg.max_moves.saturating_mul(4))?;
-        let comp = compensation_now(&moves, &current.calibration);
+        if !new_moves(store, r, &versions, &moves)? {
+            out.too_few.push((r, HistoryError::NoMoves));
+            continue;
+        }
+        let comp = compensation_now(&moves, &base);
         let rows: Vec<(i64, tessera_store::MoveRecord)> =
             moves.iter().map(|m| (m.batch, m.record)).collect();
-        match refit_from_history(&current.calibration, comp, &rows, cfg) {
+        match refit_from_history(&base, comp, &rows, cfg) {
             Ok(f) => out.fitted.push((r, f)),
             Err(e @ (HistoryError::NoMoves | HistoryError::TooFewMoves { .. })) => {
                 out.too_few.push((r, e));
@@ -114,7 +162,7 @@ fn write(store: &mut Store, out: &mut Refinement, opts: &RefineOptions<'_>) -> R
             &NewVersion {
                 created: now,
                 provenance: format!(
-                    "history: {} robots refitted from {moves} logged moves; {} with too few \
+                    "{HISTORY}: {} robots refitted from {moves} logged moves; {} with too few \
                      moves, {} failed",
                     rows.len(),
                     out.too_few.len(),
