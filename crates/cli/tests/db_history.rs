@@ -207,10 +207,10 @@ fn refinement_needs_a_history_and_a_database() {
 }
 
 /// Online refinement on the adversarial module twin: four fields with `--refine`, no
-/// campaign. The blind move's true RMS falls from the nominal calibration's ~43 um (seed 1)
-/// and the fourth field's is well below the first's; a run that improved to campaign level
-/// (< 8 um, BENCHMARKS.md "Calibration") in four fields of three moves each would be
-/// suspicious.
+/// campaign. The blind move's true RMS falls field after field from the nominal
+/// calibration's ~43 um (seed 1; measured 43.4, 33.1, 19.1, 12.8 um, BENCHMARKS.md
+/// "Calibration"); a fourth field at campaign level (~5 um) after three fields of three moves
+/// each would be suspicious.
 #[test]
 #[ignore = "slow: four twin reconfigurations with refinement, ~4 min in the test profile"]
 fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
@@ -225,6 +225,8 @@ fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
     }
     eprintln!("blind true RMS per field: {blind:?} um");
     assert!(blind[0] > 35.0 && blind[0] < 55.0, "{blind:?}");
-    assert!(blind[3] < 0.7 * blind[0] && blind[3] > 8.0, "{blind:?}");
-    assert!(blind[1] < blind[0] && blind[2] < blind[0], "{blind:?}");
+    assert!(blind[3] < 0.5 * blind[0] && blind[3] > 7.0, "{blind:?}");
+    for k in 1..4 {
+        assert!(blind[k] < blind[k - 1], "{blind:?}");
+    }
 }
