@@ -18,7 +18,7 @@
 //! | which robots to command | [`Store::robots`] -> [`RobotRecord::state`]; [`RobotState::is_fixed_obstacle`], [`RobotState::takes_targets`], [`RobotState::is_corrected`] |
 //! | a campaign's or refinement's result | [`Store::add_calibration_version`] with a [`NewVersion`] |
 //! | log an iteration's moves | [`Store::append_moves`] ([`MoveBatch`], [`MoveRecord`]), one transaction |
-//! | fit from history | [`Store::moves_of`], [`Store::batch_moves`] |
+//! | fit from history | [`Store::moves_after`] (a robot's moves since a calibration), [`Store::moves_of`], [`Store::batch_moves`] |
 //! | count what a fleet command did | [`Store::add_health`] ([`HealthDelta`]), one transaction |
 //! | record a reconfiguration | [`Store::record_reconfiguration`] ([`ReconfigurationRecord`]) |
 //! | discovery and identify results | [`Store::record_discovery`], [`Store::record_firmware`] |

@@ -544,3 +544,26 @@ fn reconfiguration_records_and_firmware_round_trip() {
     );
     assert_eq!(db.firmware(13).unwrap(), None);
 }
+
+/// `moves_after` returns a robot's moves of batches stamped after the time, newest first,
+/// with the approach and compensation as written.
+#[test]
+fn moves_after_a_time_are_the_newer_batches_only() {
+    let (_d, mut db, _l) = fresh();
+    for (k, at) in [(0_u32, 100_i64), (1, 200), (2, 300)] {
+        let batch = MoveBatch {
+            at: Timestamp(at),
+            source: MoveSource::Reconfiguration,
+            field: "f".into(),
+            iteration: k,
+            reconfiguration: None,
+        };
+        db.append_moves(&batch, &moves(3, f64::from(k))).unwrap();
+    }
+    let after = db.moves_after(1, Timestamp(100), 10).unwrap();
+    assert_eq!(after.len(), 2);
+    assert_eq!((after[0].iteration, after[1].iteration), (2, 1));
+    assert_eq!(after[0].record, moves(3, 2.0)[1]);
+    assert!(db.moves_after(1, Timestamp(300), 10).unwrap().is_empty());
+    assert_eq!(db.moves_after(1, Timestamp(0), 1).unwrap().len(), 1);
+}
