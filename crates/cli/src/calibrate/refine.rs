@@ -188,12 +188,24 @@ pub(crate) fn print(out: &Refinement, opts: &RefineOptions<'_>) {
     let median = moved.get(moved.len() / 2).copied().unwrap_or(0.0);
     let mut rms: Vec<f64> = out.fitted.iter().map(|(_, f)| f.fit.rms_um).collect();
     rms.sort_by(f64::total_cmp);
+    let fits = if out.fitted.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " (median {median:.0} moves, fit residual median {:.2} um)",
+            rms[rms.len() / 2]
+        )
+    };
+    let none_new = out
+        .too_few
+        .iter()
+        .filter(|(_, e)| matches!(e, HistoryError::NoMoves))
+        .count();
     println!(
-        "refinement from history: {} robots refitted (median {median:.0} moves, fit residual \
-         median {:.2} um), {} with too few moves since their calibration, {} failed, {} skipped",
+        "refinement from history: {} robots refitted{fits}; kept: {none_new} with no new moves \
+         and {} with too few since their calibration; {} failed, {} skipped",
         out.fitted.len(),
-        rms.get(rms.len() / 2).copied().unwrap_or(f64::NAN),
-        out.too_few.len(),
+        out.too_few.len() - none_new,
         out.failed.len(),
         out.skipped
     );
