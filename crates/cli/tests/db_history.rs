@@ -212,7 +212,7 @@ fn refinement_needs_a_history_and_a_database() {
 /// "Calibration"); a fourth field at campaign level (~5 um) after three fields of three moves
 /// each would be suspicious.
 #[test]
-#[ignore = "slow: four twin reconfigurations with refinement, ~4 min in the test profile"]
+#[ignore = "slow: four twin reconfigurations with refinement, ~60 s in the test profile"]
 fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
     let dir = TempDir::new("twin");
     let db = init(&dir);
