@@ -432,4 +432,36 @@ mod tests {
             Err(HistoryError::TooFewMoves { have: 1, .. })
         ));
     }
+
+    /// A campaign's calibration as the base: its 1-sigmas are the prior, and a play the
+    /// moves cannot see (every move approached negatively) keeps the campaign's value.
+    #[test]
+    fn a_campaign_base_keeps_what_the_moves_do_not_see() {
+        let cfg = HistoryConfig::default();
+        let mut base = nominal();
+        let t = truth();
+        base.value.centre_x_mm = t.centre_mm[0] + 0.004;
+        base.value.alpha_backlash_deg = 0.42;
+        base.value.beta_backlash_deg = 1.1;
+        base.sigma.centre_x_mm = Some(0.001);
+        base.sigma.alpha_backlash_deg = Some(0.05);
+        base.sigma.beta_backlash_deg = Some(0.05);
+        base.fit = Some(tessera_store::FitQuality {
+            rms_um: 5.0,
+            points: 36,
+        });
+        let mut moves = history(20, 2.0, [0.42, 1.1], 11);
+        for (_, m) in &mut moves {
+            m.approach_positive = [Some(false), Some(false)];
+        }
+        let f = refit_from_history(&base, [0.42, 1.1], &moves, &cfg).unwrap();
+        let v = &f.calibration.value;
+        assert_eq!((v.alpha_backlash_deg, v.beta_backlash_deg), (0.42, 1.1));
+        assert_eq!(f.calibration.sigma.alpha_backlash_deg, Some(0.05));
+        assert!(f.fit.sigma[8].is_none() && f.fit.sigma[9].is_none());
+        // The centre moves toward the truth from 4 um off, not past it.
+        let off_um = (v.centre_x_mm - t.centre_mm[0]) * 1e3;
+        assert!(off_um > -2.0 && off_um < 3.5, "{off_um} um");
+        assert!(f.fit.sigma[0].is_some_and(|s| s < 0.001));
+    }
 }
