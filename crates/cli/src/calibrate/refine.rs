@@ -24,6 +24,8 @@ pub(crate) struct Refinement {
     pub(crate) skipped: usize,
     /// The version written (`None`: nothing refitted, or a dry run).
     pub(crate) version: Option<VersionId>,
+    /// Wall time of the reads, fits and write, s.
+    pub(crate) wall_s: f64,
 }
 
 /// Options of one refinement.
@@ -106,6 +108,7 @@ pub(crate) fn refine(
             store.path().display()
         );
     }
+    let wall = std::time::Instant::now();
     let versions: BTreeMap<VersionId, (Timestamp, bool)> = store
         .versions()?
         .into_iter()
@@ -146,6 +149,7 @@ pub(crate) fn refine(
     if !opts.dry_run {
         write(store, &mut out, opts)?;
     }
+    out.wall_s = wall.elapsed().as_secs_f64();
     Ok(out)
 }
 
@@ -203,11 +207,12 @@ pub(crate) fn print(out: &Refinement, opts: &RefineOptions<'_>) {
         .count();
     println!(
         "refinement from history: {} robots refitted{fits}; kept: {none_new} with no new moves \
-         and {} with too few since their calibration; {} failed, {} skipped",
+         and {} with too few since their calibration; {} failed, {} skipped ({:.2} s wall)",
         out.fitted.len(),
         out.too_few.len() - none_new,
         out.failed.len(),
-        out.skipped
+        out.skipped,
+        out.wall_s
     );
     for (r, e) in out.failed.iter().take(20) {
         println!("  robot {r}: {e} (flagged for a campaign)");
