@@ -185,7 +185,7 @@ fn an_absent_node_is_reported_silent() {
 /// per-node loss, and every node boots it. Slow (about 10 s): `cargo test -p
 /// tessera-firmware --release --test boot_broadcast -- --ignored`.
 #[test]
-#[ignore = "slow: a full segment and a full slot; .ci/run runs it in release"]
+#[ignore = "slow: a full segment and a full slot; .ci/run runs it with the suite"]
 fn full_segment_full_slot_within_1_3x_of_the_raw_limit() {
     let body = tessera_firmware::layout::APPLICATION_IMAGE_MAX as usize - 64;
     let (old, img) = (image(1000, V1, 41), image(body, V2, 42));

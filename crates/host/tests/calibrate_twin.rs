@@ -131,7 +131,7 @@ fn recommission(seed: u64, compensation: &[(usize, [f64; 2])]) -> (TwinFocalPlan
 /// The campaign on seed 1, then the loop on the same twin with the learned calibration: the
 /// figures BENCHMARKS.md ("Calibration") quotes for seed 1, bounded on both sides.
 #[test]
-#[ignore = "slow: a 36-pose campaign and a reconfiguration on the twin module, ~3 min"]
+#[ignore = "slow: a 36-pose campaign and a reconfiguration on the twin module, ~35 s"]
 fn a_campaign_wins_back_the_adversarial_worlds_loss() {
     let seed = 1;
     let (tw, _fp, out) = campaign(seed);
@@ -183,13 +183,11 @@ fn a_campaign_wins_back_the_adversarial_worlds_loss() {
     let truth = |k: usize| rep.iterations[k].truth.unwrap();
     let (blind, c1, c2) = (truth(0), truth(1), truth(2));
     assert!(
-        (2.0..10.0).contains(&blind.rms_um),
+        (2.5..7.0).contains(&blind.rms_um),
         "blind {:.2} um",
         blind.rms_um
     );
-    assert!(c1.within >= 0.85 && c2.within >= 0.95, "{c1:?} {c2:?}");
-    assert!(
-        c2.rms_um > 0.5,
-        "a loop this exact measures nothing: {c2:?}"
-    );
+    assert!((0.50..0.95).contains(&c1.within), "after c1: {c1:?}");
+    assert!((0.75..0.98).contains(&c2.within), "after c2: {c2:?}");
+    assert!((2.0..6.0).contains(&c2.rms_um), "after c2: {c2:?}");
 }

@@ -81,7 +81,7 @@ fn run_layout(layout: Layout, seed: u64) -> tessera_host::reconfig::ReconfigRepo
 
 /// A full segment (756 robots): `cargo test -p tessera-host --release --test reconfigure -- --ignored`.
 #[test]
-#[ignore = "slow: a full segment; .ci/run runs it in release"]
+#[ignore = "slow: a full segment; .ci/run runs it with the suite"]
 fn full_segment_reconfigures() {
     let rep = run_layout(Layout::segment(InstrumentConfig::tessera()).unwrap(), 7);
     println!("{}", rep.text());

@@ -118,9 +118,13 @@ fn no_control_path_module_of_the_host_uses_the_oracle() {
             .unwrap_or(f)
             .to_string_lossy()
             .replace('\\', "/");
-        if NOT_CONTROL
-            .iter()
-            .any(|n| rel == *n || rel.starts_with(&format!("{n}/")))
+        // A unit-test module (`tests.rs`, `*_tests.rs`, compiled only under `cfg(test)`) is not
+        // on the control path: it may meter itself with the twin's tools.
+        let unit_tests = rel.ends_with("/tests.rs") || rel.ends_with("_tests.rs");
+        if unit_tests
+            || NOT_CONTROL
+                .iter()
+                .any(|n| rel == *n || rel.starts_with(&format!("{n}/")))
         {
             continue;
         }

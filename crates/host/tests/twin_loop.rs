@@ -321,7 +321,7 @@ fn a_blocked_arm_is_braked_and_reported_with_its_current() {
 /// A full segment (756 robots) on the twin: `cargo test -p tessera-host --release --test
 /// twin_loop -- --ignored`.
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn a_segment_reconfigures_on_the_twin() {
     let layout = Layout::preset("segment").unwrap();
     let (tw, mut fp) = twin(&layout, 1);

@@ -101,7 +101,7 @@ fn defects_do_not_disturb_the_measurement() {
 /// The full WST focal plane (32,004 robots, 1,524 fiducials, 38 Mpx). Slow in debug builds:
 /// `cargo test -p tessera-metrology --release --test end_to_end -- --ignored`.
 #[test]
-#[ignore = "slow: a 38 Mpx WST image; .ci/run runs it in release"]
+#[ignore = "slow: a 38 Mpx WST image; .ci/run runs it with the suite"]
 fn wst_positions_come_back_at_the_noise_floor() {
     let layout = Layout::preset("wst").unwrap();
     let o = run(&layout, 3, true);

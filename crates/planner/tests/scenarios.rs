@@ -171,7 +171,7 @@ fn both_engines_on_both_instruments() {
 /// 100 % on the benchmark's 16 seeds, 99.96 % on 16 others). `cargo test -p tessera-planner
 /// --release -- --ignored`.
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn sdss_v_full_size() {
     let l = Layout::sdss_v().unwrap();
     let n = l.robots.len();
@@ -189,7 +189,7 @@ fn sdss_v_full_size() {
 
 /// MUST and WST at full scale (slow in debug): `cargo test -p tessera-planner --release -- --ignored`.
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn must_and_wst_reach_999_per_mille() {
     for (l, seed) in [(Layout::must().unwrap(), 1), (Layout::wst().unwrap(), 2)] {
         let (s, out) = run(
@@ -211,7 +211,7 @@ fn must_and_wst_reach_999_per_mille() {
 /// Many seeds, disabled robots, perturbed calibration, both instruments: never an error, never
 /// a verifier finding. `cargo test -p tessera-planner --release -- --ignored`.
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn many_seeds_never_collide() {
     let mut layouts = vec![
         Layout::segment(InstrumentConfig::tessera()).unwrap(),

@@ -206,7 +206,7 @@ fn free_moves_at_the_planners_speeds_raise_no_collision() {
 }
 
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn free_moves_on_eight_boards_raise_no_collision() {
     let m: Vec<[Margin; 3]> = (0..8).map(free_moves).collect();
     report(&m);
@@ -414,7 +414,7 @@ fn a_blocked_beta_arm_is_detected_and_braked() {
 /// The same at 10 deg/s (slow: 13 s of virtual time on a module): detection does not need
 /// speed, only the latency grows (the field must run on to the slip).
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn a_blocked_beta_arm_is_detected_at_10_deg_s() {
     let r = contact_run(10.0, 1.0);
     eprintln!("blocked contact at 10 deg/s: {r:?}");

@@ -88,7 +88,7 @@ fn the_default_lead_is_the_twins_calibration() {
 }
 
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn how_the_lead_moves_with_the_conditions() {
     let base = no_backlash;
     let scaled = |f: &dyn Fn(&mut tessera_twin::params::AxisParams)| {
@@ -183,7 +183,7 @@ fn across_the_spread_one_default_lead_leaves_a_per_robot_datum_error() {
 
 /// The same over six boards (126 robots): the figure BENCHMARKS.md quotes.
 #[test]
-#[ignore = "slow: six boards of datums; .ci/run runs it in release"]
+#[ignore = "slow: six boards of datums; .ci/run runs it with the suite"]
 fn across_the_spread_on_six_boards() {
     datum_error_across_the_spread(6);
 }

@@ -290,7 +290,7 @@ fn brownout_detected_on_vdd_alone_tears_the_save() {
 
 /// Both designs at 20 random instants each (slow): the figures of BENCHMARKS.md "Validation".
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn brownouts_at_random_instants_both_designs() {
     for (name, pvd) in [
         (

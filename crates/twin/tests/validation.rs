@@ -87,7 +87,7 @@ fn uncalibrated_rotor_offset_gives_errors_of_a_few_microns() {
 }
 
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn uncalibrated_monte_carlo_over_ten_boards() {
     let mut e = uncalibrated_monte_carlo(0..10);
     e.sort_by(f64::total_cmp);
@@ -243,7 +243,7 @@ fn after_datum_the_end_effector_error_is_within_5_um() {
 }
 
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn after_datum_monte_carlo_over_ten_boards() {
     let mut e = calibrated_monte_carlo(0..10);
     e.sort_by(f64::total_cmp);
@@ -347,7 +347,7 @@ fn ten_datum_cycles_find_the_stop_within_50_um() {
 }
 
 #[test]
-#[ignore = "slow: .ci/run runs it in release"]
+#[ignore = "slow: .ci/run runs it with the suite"]
 fn datum_repeatability_over_100_cycles_is_within_50_um() {
     let o = datum_offsets(100, 21);
     eprintln!(

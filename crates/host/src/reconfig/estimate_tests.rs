@@ -208,7 +208,7 @@ fn simulate_loop(
 /// exposure per image, 0.71 um with two. Run with
 /// `cargo test --release -p tessera-host --lib wst_scale -- --ignored --nocapture`.
 #[test]
-#[ignore = "slow: WST-scale solves (seconds in release); .ci/run runs it in release"]
+#[ignore = "slow: WST-scale solves (seconds in release); .ci/run runs it with the suite"]
 fn wst_scale_solve_figures() {
     // `ESTIMATOR_TOLERANCES=1e-3,1e-2` sweeps the solver tolerance.
     let tolerances: Vec<f64> = std::env::var("ESTIMATOR_TOLERANCES")
