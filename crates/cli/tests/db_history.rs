@@ -206,18 +206,18 @@ fn refinement_needs_a_history_and_a_database() {
     assert!(!dir.0.join("none.sqlite").exists());
 }
 
-/// Online refinement on the adversarial module twin: four fields with `--refine`, no
+/// Online refinement on the adversarial module twin: six fields with `--refine`, no
 /// campaign. The blind move's true RMS falls field after field from the nominal
-/// calibration's ~43 um (seed 1; measured 43.4, 33.1, 19.1, 12.8 um, BENCHMARKS.md
-/// "Calibration"); a fourth field at campaign level (~5 um) after three fields of three moves
-/// each would be suspicious.
+/// calibration's ~43 um to the README's "5.8-6.9 um by the sixth" (seed 1; measured 43.4,
+/// 33.1, 19.1, 12.8, 7.4, 6.9 um, BENCHMARKS.md "Calibration"); a sixth field below ~4 um, under
+/// the campaign's own figure, would be suspicious.
 #[test]
-#[ignore = "slow: four twin reconfigurations with refinement, ~60 s in the test profile"]
+#[ignore = "slow: six twin reconfigurations with refinement, ~40 s"]
 fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
     let dir = TempDir::new("twin");
     let db = init(&dir);
     let mut blind = Vec::new();
-    for k in 1..=4 {
+    for k in 1..=6 {
         let out = dir.0.join(format!("o{k}"));
         reconfigure(&db, "twin", &k.to_string(), &out, &["--refine"]);
         let report = std::fs::read_to_string(out.join("report.txt")).unwrap();
@@ -226,6 +226,7 @@ fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
     eprintln!("blind true RMS per field: {blind:?} um");
     assert!(blind[0] > 35.0 && blind[0] < 55.0, "{blind:?}");
     assert!(blind[3] < 0.5 * blind[0] && blind[3] > 7.0, "{blind:?}");
+    assert!((4.0..9.0).contains(&blind[5]), "sixth field: {blind:?}");
     for k in 1..4 {
         assert!(blind[k] < blind[k - 1], "{blind:?}");
     }

@@ -175,10 +175,10 @@ impl Positioner {
                     .zip([(alpha_speed, alpha_accel), (beta_speed, beta_accel)])
                 {
                     if s.0 != 0 {
-                        a.max_speed_deg_s = f32::from(s.0) / 100.0;
+                        a.max_speed_deg_s = s.to_deg_per_s_f32();
                     }
                     if acc.0 != 0 {
-                        a.max_accel_deg_s2 = f32::from(acc.0) / 10.0;
+                        a.max_accel_deg_s2 = acc.to_deg_per_s2_f32();
                     }
                 }
                 ack(self.apply_config(c))

@@ -26,12 +26,12 @@ use serde::{Deserialize, Serialize};
 
 /// Sites per module side.
 pub const SIDE_SITES: i32 = 11;
-/// Robots per module (paper).
-pub const ROBOTS_PER_MODULE: usize = 63;
-/// Robots per board (paper).
-pub const ROBOTS_PER_BOARD: usize = 21;
-/// Boards per module (paper).
-pub const BOARDS_PER_MODULE: usize = 3;
+/// Robots per module (paper: 3 boards of 21).
+pub const ROBOTS_PER_MODULE: usize = ROBOTS_PER_BOARD * BOARDS_PER_MODULE;
+/// Robots per board (paper), the protocol's positioners per board.
+pub const ROBOTS_PER_BOARD: usize = tessera_protocol::id::POSITIONERS_PER_BOARD as usize;
+/// Boards per module (paper), the protocol's.
+pub const BOARDS_PER_MODULE: usize = tessera_protocol::id::BOARDS_PER_MODULE as usize;
 
 /// Barycentric coordinates of a module site, `a + b + c = SIDE_SITES - 1`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

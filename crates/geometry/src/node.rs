@@ -4,13 +4,14 @@
 //! (0-20), with at most 12 modules on one 1 Mbit/s CAN segment ("Scalability"). On a focal
 //! plane of hundreds of modules the module number is therefore relative to its segment, and
 //! the segment picks the host interface. [`NodeAddress`] carries those four plain numbers; the
-//! wire encoding of the in-segment part is the protocol crate's `NodeId` (geometry must not
-//! depend on the protocol): `NodeId::new(module_in_segment, board, positioner)`.
+//! wire encoding of the in-segment part is the protocol crate's `NodeId`
+//! (`NodeId::new(module_in_segment, board, positioner)`), and the hierarchy's sizes are the
+//! protocol's.
 
 use serde::{Deserialize, Serialize};
 
 /// Modules per CAN segment (paper: 12 modules = 36 boards = 756 positioners).
-pub const MODULES_PER_SEGMENT: usize = 12;
+pub const MODULES_PER_SEGMENT: usize = tessera_protocol::id::MODULES_PER_SEGMENT as usize;
 
 /// Where a robot sits in the bus hierarchy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

@@ -96,13 +96,19 @@ impl Ticks {
 pub struct Speed(pub u16);
 
 impl Speed {
+    /// Wire units per deg/s.
+    pub const UNITS_PER_DEG_S: u16 = 100;
     /// Nearest representable speed (saturating).
     pub fn from_deg_per_s(v: f64) -> Self {
-        Self(round_i64(v * 100.0).clamp(0, i64::from(u16::MAX)) as u16)
+        Self(round_i64(v * f64::from(Self::UNITS_PER_DEG_S)).clamp(0, i64::from(u16::MAX)) as u16)
     }
     /// Degrees per second.
     pub fn to_deg_per_s(self) -> f64 {
-        f64::from(self.0) / 100.0
+        f64::from(self.0) / f64::from(Self::UNITS_PER_DEG_S)
+    }
+    /// Degrees per second in single precision (the firmware's FPU has no doubles).
+    pub fn to_deg_per_s_f32(self) -> f32 {
+        f32::from(self.0) / f32::from(Self::UNITS_PER_DEG_S)
     }
 }
 
@@ -111,13 +117,19 @@ impl Speed {
 pub struct Accel(pub u16);
 
 impl Accel {
+    /// Wire units per deg/s^2.
+    pub const UNITS_PER_DEG_S2: u16 = 10;
     /// Nearest representable acceleration (saturating).
     pub fn from_deg_per_s2(v: f64) -> Self {
-        Self(round_i64(v * 10.0).clamp(0, i64::from(u16::MAX)) as u16)
+        Self(round_i64(v * f64::from(Self::UNITS_PER_DEG_S2)).clamp(0, i64::from(u16::MAX)) as u16)
     }
     /// Degrees per second squared.
     pub fn to_deg_per_s2(self) -> f64 {
-        f64::from(self.0) / 10.0
+        f64::from(self.0) / f64::from(Self::UNITS_PER_DEG_S2)
+    }
+    /// Degrees per second squared in single precision (the firmware's FPU has no doubles).
+    pub fn to_deg_per_s2_f32(self) -> f32 {
+        f32::from(self.0) / f32::from(Self::UNITS_PER_DEG_S2)
     }
 }
 

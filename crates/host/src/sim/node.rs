@@ -17,8 +17,8 @@ use tessera_protocol::{
 use super::boot::UpdateSession;
 use super::motion::{AxisMotion, Backlash};
 
-/// Trajectory slots (paper: up to 50 stored trajectories per positioner).
-pub const SLOTS: usize = 50;
+/// Trajectory slots, as the firmware stores them.
+pub const SLOTS: usize = tessera_protocol::trajectory::TRAJECTORY_SLOTS as usize;
 
 /// One axis of a virtual positioner.
 #[derive(Debug, Clone)]
@@ -419,10 +419,10 @@ impl VirtualPositioner {
                     .zip([(alpha_speed, alpha_accel), (beta_speed, beta_accel)])
                 {
                     if v.0 != 0 {
-                        ax.speed_deg_s = f64::from(v.0) * 0.01;
+                        ax.speed_deg_s = v.to_deg_per_s();
                     }
                     if a.0 != 0 {
-                        ax.accel_deg_s2 = f64::from(a.0) * 0.1;
+                        ax.accel_deg_s2 = a.to_deg_per_s2();
                     }
                 }
                 self.reply(h, ReplyCode::Ok, Reply::Ack, out);
