@@ -15,7 +15,7 @@ use tessera_host::sim::{ErrorSources, SimConfig, SimFocalPlane};
 use tessera_host::transport::candump::Recorder;
 use tessera_host::transport::slcan::Slcan;
 use tessera_host::transport::socketcan::SocketCan;
-use tessera_host::twin::{TwinConfig, TwinFocalPlane};
+use tessera_host::twin::{FirstLight, TwinConfig, TwinFocalPlane};
 
 use crate::args;
 
@@ -367,23 +367,31 @@ fn first_light(twin: &TwinFocalPlane, fp: &mut FocalPlane) -> Result<()> {
     let fl = twin
         .first_light(fp)
         .context("first light (UID discovery and node-id assignment)")?;
-    let robots = fp.layout.robots.len();
     println!(
-        "first light: {} of {robots} nodes discovered by UID and given their ids from the board-test record, {} probes, {:.2} s of bus time ({:.1} s wall)",
+        "{}",
+        first_light_text(&fl, fp.layout.robots.len(), wall.elapsed().as_secs_f64())
+    );
+    Ok(())
+}
+
+/// What first light did, as the fleet commands and `slcan serve` print it: the summary line,
+/// then the problems and the robots left without an id.
+pub(crate) fn first_light_text(fl: &FirstLight, robots: usize, wall_s: f64) -> String {
+    let mut text = format!(
+        "first light: {} of {robots} nodes discovered by UID and given their ids from the \
+         board-test record, {} probes, {:.2} s of bus time ({wall_s:.1} s wall)",
         fl.assigned(),
         fl.probes(),
         fl.elapsed_s(),
-        wall.elapsed().as_secs_f64()
     );
-    let problems = fl.problems();
-    for p in problems.iter().take(20) {
-        println!("  problem: {p}");
+    for p in fl.problems().iter().take(20) {
+        text.push_str(&format!("\n  problem: {p}"));
     }
     if fl.assigned() < robots {
-        println!(
-            "  {} robots did not take an id: they will not answer",
+        text.push_str(&format!(
+            "\n  {} robots did not take an id: they will not answer",
             robots - fl.assigned()
-        );
+        ));
     }
-    Ok(())
+    text
 }

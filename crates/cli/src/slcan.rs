@@ -22,7 +22,7 @@ use tessera_host::transport::candump::Recorder;
 use tessera_host::transport::slcan::emulator::{self, Dialect, Pty};
 use tessera_host::twin::TwinFocalPlane;
 
-use crate::host_bus::BusArgs;
+use crate::host_bus::{BusArgs, first_light_text};
 
 /// The `slcan` subcommands.
 #[derive(Subcommand)]
@@ -139,21 +139,15 @@ fn power_up(twin: &TwinFocalPlane, layout: &Layout, first_boot: bool) -> Result<
                 .to_owned(),
         );
     }
+    let wall = std::time::Instant::now();
     let mut fp = twin.unassigned_focal_plane(layout.clone(), EngineConfig::default());
     let fl = twin
         .first_light(&mut fp)
         .context("first light (UID discovery and node-id assignment) before serving")?;
-    let mut state = format!(
-        "first light: {} of {} nodes discovered by UID and given their ids, {:.2} s of bus time \
-         (--first-boot serves them unassigned)",
-        fl.assigned(),
-        layout.robots.len(),
-        fl.elapsed_s()
-    );
-    for p in fl.problems().iter().take(20) {
-        state.push_str(&format!("\n  problem: {p}"));
-    }
-    Ok(state)
+    let text = first_light_text(&fl, layout.robots.len(), wall.elapsed().as_secs_f64());
+    Ok(format!(
+        "{text}\n  (--first-boot serves the nodes unassigned)"
+    ))
 }
 
 fn serve(a: ServeArgs) -> Result<()> {
