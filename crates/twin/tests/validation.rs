@@ -57,9 +57,15 @@ fn end_effector_errors(b: &mut Bench, targets: &[[f64; 2]]) -> Vec<f64> {
 /// isolate the offset, as the paper's analysis does), the firmware is told the true joint
 /// angles, then every robot goes to random targets across the workspace.
 fn uncalibrated_monte_carlo(seeds: std::ops::Range<u64>) -> Vec<f64> {
+    uncalibrated_monte_carlo_in(seeds, BoardConfig::default())
+}
+
+/// As [`uncalibrated_monte_carlo`], on boards built from `base` (its spread draws each robot's
+/// parts).
+fn uncalibrated_monte_carlo_in(seeds: std::ops::Range<u64>, base: BoardConfig) -> Vec<f64> {
     let mut errors = Vec::new();
     for seed in seeds {
-        let mut cfg = BoardConfig::default();
+        let mut cfg = base.clone();
         for a in &mut cfg.axes {
             a.gear.backlash_deg = 0.0;
         }
@@ -264,9 +270,14 @@ fn after_datum_monte_carlo_over_ten_boards() {
 /// fibre tip (3.6 mm lever, the worst case), measured 3 deg above the stop. Every datum must
 /// find the stop.
 fn datum_offsets(cycles: usize, seed: u64) -> Vec<f64> {
+    datum_offsets_in(cycles, seed, BoardConfig::default())
+}
+
+/// As [`datum_offsets`], on a board built from `cfg`.
+fn datum_offsets_in(cycles: usize, seed: u64, cfg: BoardConfig) -> Vec<f64> {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut b = Bench::uniform(BoardConfig::default(), 3.0, 90.0, seed).unwrap();
+    let mut b = Bench::uniform(cfg, 3.0, 90.0, seed).unwrap();
     let mut out = Vec::new();
     for cycle in 0..cycles {
         // The first datum from the initial 3 deg (no move is allowed before a datum).
@@ -371,4 +382,57 @@ fn datum_repeatability_over_100_cycles_is_within_50_um() {
         "sd {sd:.2} um, measured 0.06 um"
     );
     assert_at_the_stop(mean);
+}
+
+/// The adversarial world's boards: every axis its own motor, gear ratio, drag, stops and
+/// frictions (docs/twin.md, "Two worlds"), the firmware configured from nominal values.
+fn adversarial_board() -> BoardConfig {
+    let mut cfg = BoardConfig::default();
+    cfg.spread = tessera_twin::World::Adversarial.axis_spread();
+    cfg
+}
+
+/// The uncalibrated rotor offset's end-effector error (paper: 5-13 um worst case) with every
+/// robot its own part, side by side with the nominal figure above. The play is held at 0 as in
+/// the nominal run (the paper's analysis isolates the offset).
+#[test]
+#[ignore = "slow: ten boards of the adversarial world, ~20 s"]
+fn uncalibrated_error_across_the_spread() {
+    let mut base = adversarial_board();
+    base.spread.backlash_deg = tessera_twin::Tolerance::Exact;
+    let mut e = uncalibrated_monte_carlo_in(0..10, base);
+    e.sort_by(f64::total_cmp);
+    let (median, p95, max) = (e[e.len() / 2], e[e.len() * 95 / 100], e[e.len() - 1]);
+    eprintln!(
+        "uncalibrated, adversarial: median {median:.2} um, p95 {p95:.2} um, max {max:.2} um over {} moves",
+        e.len()
+    );
+    // Measured: median 3.07, p95 6.62, max 11.32 um (nominal parts: 2.8 / 6.5 / 9.7 um).
+    assert!((2.0..4.5).contains(&median), "median {median:.2} um");
+    assert!((7.0..16.0).contains(&max), "max {max:.2} um");
+}
+
+/// Datum repeatability with every robot its own part: 20 datums of alpha on positioner 0 of
+/// each of 5 adversarial boards (5 different robots), each robot's spread of the zero at the
+/// fibre tip. The requirement is <= 50 um (paper).
+#[test]
+#[ignore = "slow: 100 datums in the adversarial world, ~20 s"]
+fn datum_repeatability_across_the_spread() {
+    let mut worst: f64 = 0.0;
+    let mut means = Vec::new();
+    for seed in 1..=5 {
+        let o = datum_offsets_in(20, seed, adversarial_board());
+        let (spread, mean) = spread_and_mean(&o);
+        eprintln!(
+            "robot of board {seed}: 20 datums, mean offset {mean:.1} um, spread {spread:.2} um"
+        );
+        means.push(mean);
+        worst = worst.max(spread);
+    }
+    eprintln!("adversarial datum repeatability: worst spread {worst:.2} um over 5 robots");
+    // Measured: worst spread 0.28 um; each robot repeats its own zero, and the zeros differ by
+    // the robots' plays (0.3-1.5 deg, 13.6-85.2 um at the tip), which the datum cannot see.
+    assert!((0.1..=1.0).contains(&worst), "worst spread {worst:.2} um");
+    let (range, _) = spread_and_mean(&means);
+    assert!((20.0..100.0).contains(&range), "offsets {means:?} um");
 }
