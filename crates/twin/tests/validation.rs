@@ -387,9 +387,10 @@ fn datum_repeatability_over_100_cycles_is_within_50_um() {
 /// The adversarial world's boards: every axis its own motor, gear ratio, drag, stops and
 /// frictions (docs/twin.md, "Two worlds"), the firmware configured from nominal values.
 fn adversarial_board() -> BoardConfig {
-    let mut cfg = BoardConfig::default();
-    cfg.spread = tessera_twin::World::Adversarial.axis_spread();
-    cfg
+    BoardConfig {
+        spread: tessera_twin::World::Adversarial.axis_spread(),
+        ..BoardConfig::default()
+    }
 }
 
 /// The uncalibrated rotor offset's end-effector error (paper: 5-13 um worst case) with every
