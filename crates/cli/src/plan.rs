@@ -416,19 +416,7 @@ fn report(out: &PlanOutcome) {
 /// CPU time of this process so far (user + system), s; NaN where /proc is unavailable. The
 /// benchmark reports it beside wall time because the 2-core sandbox is shared.
 fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
-        return f64::NAN;
-    };
-    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
-    let rest = stat.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| {
-        f.get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(f64::NAN)
-    };
-    // USER_HZ is 100 on Linux.
-    (ticks(11) + ticks(12)) / 100.0
+    tessera_twin::bench::process_cpu_s().unwrap_or(f64::NAN)
 }
 
 /// Reads a plan file (`tessera plan --out`); an error names the file and says what is wrong

@@ -1,6 +1,7 @@
 //! `tessera fvc bench`: pixels -> per-robot positions on a full focal plane, time per stage.
 
 use std::time::Instant;
+use tessera_twin::bench::process_cpu_s;
 
 use anyhow::bail;
 use clap::Args;
@@ -55,9 +56,9 @@ pub(super) fn bench(a: BenchArgs) -> anyhow::Result<()> {
     let mut cpu = Vec::with_capacity(a.repeat);
     let mut last = None;
     for _ in 0..a.repeat {
-        let c0 = cpu_seconds();
+        let c0 = process_cpu_s();
         let m = measure(&image, &nominal, &request, &MeasureConfig::default())?;
-        if let (Some(c0), Some(c1)) = (c0, cpu_seconds()) {
+        if let (Some(c0), Some(c1)) = (c0, process_cpu_s()) {
             cpu.push(c1 - c0);
         }
         runs.push(m.timings);
@@ -145,18 +146,6 @@ pub(super) fn bench(a: BenchArgs) -> anyhow::Result<()> {
         peak_rss_mb().unwrap_or(f64::NAN)
     );
     Ok(())
-}
-
-/// CPU time (user + system, all threads) of this process from `/proc/self/stat`, seconds.
-/// Linux reports it in USER_HZ ticks, 100 per second on x86-64 and arm64.
-fn cpu_seconds() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // fields after the parenthesised command name; utime and stime are fields 14 and 15
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let utime: f64 = f.get(11)?.parse().ok()?;
-    let stime: f64 = f.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
 }
 
 fn rayon_threads() -> usize {
