@@ -282,6 +282,7 @@ mod tests {
     use tessera_geometry::{JointAngles, Point2, RobotCalibration};
 
     use super::*;
+    use crate::tests::truth;
 
     /// The catalogue compensation the firmware applies to a robot never calibrated, deg.
     const CATALOGUE_DEG: [f64; 2] = [0.9, 0.9];
@@ -289,20 +290,6 @@ mod tests {
     fn nominal() -> Calibration {
         let g = RobotCalibration::nominal(Point2::new(6.2, -3.1), 1.8, 1.8);
         Calibration::from_geometry(&g, CATALOGUE_DEG[0])
-    }
-
-    /// A robot off its nominal calibration by the manufacturing tolerances, whose play
-    /// (0.35 and 1.25 deg) the catalogue compensation misses by 0.55 and -0.35 deg.
-    fn truth() -> RobotModel {
-        RobotModel {
-            centre_mm: [6.2 + 0.021, -3.1 - 0.015],
-            alpha_arm_mm: 1.8 + 0.009,
-            beta_arm_mm: 1.8 - 0.012,
-            alpha_zero_deg: 0.45,
-            beta_zero_deg: -0.62,
-            gear_scale: [1.00015, 0.99985],
-            positive_offset_deg: [0.55, -0.35],
-        }
     }
 
     /// `n` random fields' moves of one robot: random poses and approaches, measured with

@@ -12,7 +12,9 @@ fn prior() -> RobotModel {
     RobotModel::from_geometry(&RobotCalibration::nominal(Point2::new(6.2, -3.1), 1.8, 1.8))
 }
 
-fn truth() -> RobotModel {
+/// A robot off its nominal calibration by the manufacturing tolerances, whose play (0.35 and
+/// 1.25 deg) the catalogue compensation misses by 0.55 and -0.35 deg.
+pub(crate) fn truth() -> RobotModel {
     RobotModel {
         centre_mm: [6.2 + 0.021, -3.1 - 0.015],
         alpha_arm_mm: 1.8 + 0.009,
