@@ -3,27 +3,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
+mod support;
+use support::TempDir;
+
 /// A fresh directory under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("tessera-db-cli-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Self(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn tessera(db: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tessera"))
         .arg("db")
@@ -53,7 +39,7 @@ fn fails(db: &Path, args: &[&str]) -> String {
 
 #[test]
 fn a_session_from_init_to_diff() {
-    let dir = TempDir::new("session");
+    let dir = TempDir::new("db-cli", "session");
     let db = dir.0.join("robots.sqlite");
     let e = fails(&db, &["robots", "list"]);
     assert!(e.contains("tessera db init"), "{e}");
@@ -294,7 +280,7 @@ fn a_session_from_init_to_diff() {
 
 #[test]
 fn a_file_that_is_not_a_database_is_refused_and_kept() {
-    let dir = TempDir::new("foreign");
+    let dir = TempDir::new("db-cli", "foreign");
     let p = dir.0.join("notes.txt");
     std::fs::write(&p, "my notes\n").unwrap();
     let e = fails(&p, &["info"]);

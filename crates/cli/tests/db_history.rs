@@ -5,28 +5,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
+mod support;
+use support::TempDir;
+
 /// A fresh directory under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let p =
-            std::env::temp_dir().join(format!("tessera-db-history-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Self(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn tessera(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tessera"))
         .args(args)
@@ -91,7 +76,7 @@ fn blind_true_rms_um(report: &str) -> f64 {
 
 #[test]
 fn reconfigure_db_logs_every_iteration_and_refine_writes_a_history_version() {
-    let dir = TempDir::new("log");
+    let dir = TempDir::new("db-history", "log");
     let db = init(&dir);
     let text = reconfigure(&db, "sim", "1", &dir.0.join("o1"), &["--refine"]);
     assert!(
@@ -183,7 +168,7 @@ fn reconfigure_db_logs_every_iteration_and_refine_writes_a_history_version() {
 
 #[test]
 fn refinement_needs_a_history_and_a_database() {
-    let dir = TempDir::new("bad");
+    let dir = TempDir::new("db-history", "bad");
     let db = init(&dir);
     let err = fails(&[
         "calibrate",
@@ -214,7 +199,7 @@ fn refinement_needs_a_history_and_a_database() {
 #[test]
 #[ignore = "slow: six twin reconfigurations with refinement, ~40 s"]
 fn a_later_field_is_better_than_an_earlier_one_with_no_campaign() {
-    let dir = TempDir::new("twin");
+    let dir = TempDir::new("db-history", "twin");
     let db = init(&dir);
     let mut blind = Vec::new();
     for k in 1..=6 {

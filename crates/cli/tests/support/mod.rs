@@ -1,11 +1,12 @@
-//! Shared by the CLI's interoperability tests: whether an outside tool (python-can, cantools,
-//! can-utils, tshark) is there, and what to do when it is not.
+//! Shared by the CLI's tests: whether an outside tool (python-can, cantools, can-utils, tshark)
+//! is there and what to do when it is not, and a scratch directory removed on drop.
 //!
 //! `.ci/run` installs every one of them, so under `CI=true` a missing tool fails the test
 //! instead of skipping it: a green CI always means the tools really ran.
 
 #![allow(dead_code, clippy::panic)]
 
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
 /// True when `program args...` runs and exits with success (its output is discarded).
@@ -37,4 +38,24 @@ pub(crate) fn tool_present(present: bool, what: &str, install: &str) -> bool {
     }
     eprintln!("SKIPPED: {what} is not installed ({install})");
     false
+}
+
+/// A scratch directory `tessera-{prefix}-{name}-{pid}` under the system's temporary directory,
+/// emptied when made and removed when dropped.
+pub(crate) struct TempDir(pub(crate) PathBuf);
+
+impl TempDir {
+    pub(crate) fn new(prefix: &str, name: &str) -> Self {
+        let p =
+            std::env::temp_dir().join(format!("tessera-{prefix}-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).expect("creating a scratch directory");
+        Self(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
